@@ -1,0 +1,1 @@
+"""Robot side of the coverage system: the algorithm core and the agent node."""

@@ -1,0 +1,1 @@
+"""World side of the coverage system: plant, simulator, recorder, runner and analysis."""

@@ -1,0 +1,46 @@
+# Per-agent coverage diagnostics, one message per control tick, on /coverage/status.
+# Meant for recording, analysis and visualization; no controller subscribes to it.
+
+# header.stamp is the control tick the diagnostics describe (sim time). header.frame_id is
+# the world frame the cell and the centroid are expressed in.
+std_msgs/Header header
+
+uint32 robot_id
+uint64 tick
+
+# The robot's Voronoi cell V_i as computed by the robot itself from the neighbour states it
+# had, in the world frame [m], counter-clockwise, not closed (last vertex != first). Empty
+# if the agent had no valid pose yet. (geometry_msgs/Point32 stores float32.)
+geometry_msgs/Polygon cell
+
+# Mass M_Vi of the cell under the density phi [density units * m^2] (11).
+float64 cell_mass
+
+# Centroid C_Vi of the cell, world frame [m]; z is 0.
+geometry_msgs/Point centroid
+
+# |p_i - C_Vi| [m], the distance from the robot to its centroid.
+float64 position_error
+
+# The robot's term of the coverage functional H (10) [density units * m^4].
+float64 cell_cost
+
+# Number of neighbour states used for the cell (after staleness and range filtering).
+uint32 neighbour_count
+
+# True when the cell is certified exact (Cortes et al. 2004): every neighbour within twice the
+# cell's radius about p_i was known, so the cell equals the one computed from all robots.
+bool cell_exact
+
+# Desired velocities from the kinematic law [m/s], [rad/s].
+float64 v_desired
+float64 w_desired
+
+# Number of repulsing neighbours (within R_r) this tick; 0 when avoidance is off.
+uint32 repulsing_neighbours
+
+# Wall-clock time spent computing this step (cell + centroid + control law) [s].
+float64 compute_time
+
+# Input messages rejected so far by this agent (NaN, stale, malformed, wrong frame, ...).
+uint64 rejected_messages
