@@ -1,0 +1,239 @@
+"""The agent node: one robot's decentralized coverage controller.
+
+Subscribes to its own ``odom`` and to /coverage/agent_states; each tick it broadcasts its own
+state, computes its own Voronoi cell from the neighbour states it has received, and publishes
+``wheel_torques`` and a CoverageStatus. All the algorithm is in :mod:`agent_core`.
+
+Lockstep: after its odometry for tick k the agent waits (at most ``neighbour_timeout`` wall
+seconds) for the tick-k states of every robot it expects, so it sees what the reference
+simulation sees. ``neighbour_timeout: 0`` (real time) acts at once on whatever has arrived.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import rclpy
+from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
+from geometry_msgs.msg import Point, Point32
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from coverage_agents.agent_core import AgentCore, RobotState, StepResult
+from coverage_agents.config import AGENT_PARAMETERS, READ_ONLY, agent_config
+from coverage_agents.ros_common import (AGENT_STATES_TOPIC, LATCHED, RELIABLE, STATES_QOS,
+                                        STATUS_TOPIC, declare, from_time, quaternion_to_yaw,
+                                        robot_name, tick_of, to_time)
+
+EXTRA_PARAMETERS = {
+    'expected_robots': (0, 'Team size: at tick 0 wait for robots 0..n-1 (0: only those heard).'),
+    'neighbour_timeout': (1.0, 'Wall seconds to wait for the neighbours of a tick; 0: no wait.'),
+    'odom_timeout': (10.0, 'Wall seconds without odometry after which the agent exits (3).'),
+    'max_speed_accepted': (100.0, 'States claiming |v| or |w| above this are rejected.'),
+}
+
+
+class CoverageAgent(Node):
+    """One robot's agent; see the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__('agent')
+        params = {name: declare(self, name, default, text, name in READ_ONLY)
+                  for name, (default, text) in AGENT_PARAMETERS.items()}
+        extra = {name: declare(self, name, default, text)
+                 for name, (default, text) in EXTRA_PARAMETERS.items()}
+        self.config = agent_config(params)  # ValueError names the bad parameter
+        self.core = AgentCore(self.config)
+        self.robot_id = self.config.robot_id
+        self.name = robot_name(self.robot_id)
+        self.expected = set(range(int(extra['expected_robots']))) - {self.robot_id}
+        self.neighbour_timeout = float(extra['neighbour_timeout'])
+        self.odom_timeout = float(extra['odom_timeout'])
+        self.max_speed = float(extra['max_speed_accepted'])
+        self.neighbours: dict[int, RobotState] = {}
+        self.absent: set[int] = set()
+        self.pending: tuple[RobotState, int, float] | None = None
+        self.last_odom_stamp = -math.inf
+        self.last_odom_wall: float | None = None
+        self.rejected = 0
+        self.duplicates = 0
+        self.last_published: tuple[float, float, float] | None = None
+        self.exit_code = 0
+        self.torque_pub = self.create_publisher(WheelTorques, 'wheel_torques', RELIABLE)
+        self.state_pub = self.create_publisher(AgentState, AGENT_STATES_TOPIC, LATCHED)
+        self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, RELIABLE)
+        self.create_subscription(Odometry, 'odom', self.on_odom, RELIABLE)
+        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS)
+        self.create_timer(0.01, self.on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f'{self.name}: k_v={self.config.k_v} k_w={self.config.k_w} '
+            f'K={self.config.k_torque} avoidance={self.config.avoidance} '
+            f'rate={self.config.control_rate} Hz, waiting for odometry')
+
+    # -- input ------------------------------------------------------------------------------
+    def reject(self, what: str) -> None:
+        """Count and log (throttled) a rejected input message."""
+        self.rejected += 1
+        self.get_logger().warning(f'rejected {what} (total {self.rejected})',
+                                  throttle_duration_sec=2.0)
+
+    def on_odom(self, msg: Odometry) -> None:
+        """Own odometry: broadcast the state of this tick and start the step."""
+        stamp = from_time(msg.header.stamp)
+        p = msg.pose.pose
+        q = p.orientation
+        values = (p.position.x, p.position.y, q.x, q.y, q.z, q.w, msg.twist.twist.linear.x,
+                  msg.twist.twist.angular.z, stamp)
+        if not all(math.isfinite(v) for v in values):
+            return self.reject('odometry with a non-finite value')
+        if msg.header.frame_id != self.config.frame_id:
+            return self.reject(f'odometry in frame {msg.header.frame_id!r} '
+                               f'(expected {self.config.frame_id!r})')
+        if stamp <= self.last_odom_stamp:
+            return self.reject(f'odometry from the past (stamp {stamp:.3f} s <= '
+                               f'{self.last_odom_stamp:.3f} s)')
+        v, w = msg.twist.twist.linear.x, msg.twist.twist.angular.z
+        if abs(v) > self.max_speed or abs(w) > self.max_speed:
+            return self.reject(f'odometry with implausible velocity v={v} w={w}')
+        self.last_odom_stamp = stamp
+        self.last_odom_wall = time.monotonic()
+        own = RobotState(self.robot_id, p.position.x, p.position.y,
+                         quaternion_to_yaw(q.x, q.y, q.z, q.w), v, w, self.config.radius, stamp)
+        tick = tick_of(stamp, self.config.control_rate)
+        state = AgentState()
+        state.header.stamp = msg.header.stamp
+        state.header.frame_id = self.config.frame_id
+        state.robot_id = self.robot_id
+        state.name = self.name
+        state.tick = tick
+        state.x, state.y, state.theta = own.x, own.y, own.theta
+        state.v, state.w, state.radius = own.v, own.w, own.radius
+        self.last_published = (stamp, own.x, own.y)
+        self.state_pub.publish(state)
+        self.pending = (own, tick, time.monotonic() + self.neighbour_timeout)
+        self.try_step()
+
+    def on_state(self, msg: AgentState) -> None:
+        """A neighbour's state: keep the newest valid one per robot."""
+        stamp = from_time(msg.header.stamp)
+        values = (msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius, stamp)
+        if not all(math.isfinite(v) for v in values):
+            return self.reject(f'agent state of robot {msg.robot_id} with a non-finite value')
+        if msg.header.frame_id != self.config.frame_id:
+            return self.reject(f'agent state of robot {msg.robot_id} in frame '
+                               f'{msg.header.frame_id!r}')
+        if msg.name != robot_name(msg.robot_id):
+            return self.reject(f'agent state whose name {msg.name!r} does not match its id '
+                               f'{msg.robot_id}')
+        if abs(msg.v) > self.max_speed or abs(msg.w) > self.max_speed or msg.radius <= 0:
+            return self.reject(f'agent state of robot {msg.robot_id} with implausible values')
+        if msg.robot_id == self.robot_id:
+            if (stamp, msg.x, msg.y) != self.last_published:
+                self.duplicates += 1
+                self.reject(f'a state from another robot claiming this robot\'s id '
+                            f'{self.robot_id} (duplicate robot id)')
+            return None
+        if stamp > self.last_odom_stamp + 10.0 * self.config.staleness and \
+                self.last_odom_stamp > -math.inf:
+            return self.reject(f'agent state of robot {msg.robot_id} from the future '
+                               f'({stamp:.3f} s)')
+        known = self.neighbours.get(msg.robot_id)
+        if known is not None and stamp < known.stamp:
+            return self.reject(f'agent state of robot {msg.robot_id} older than the one known')
+        self.neighbours[msg.robot_id] = RobotState(msg.robot_id, msg.x, msg.y, msg.theta,
+                                                   msg.v, msg.w, msg.radius, stamp)
+        if msg.robot_id in self.absent:
+            self.absent.discard(msg.robot_id)
+            self.get_logger().info(f'robot {msg.robot_id} is back')
+        self.try_step()
+        return None
+
+    def on_timer(self) -> None:
+        """Wall-clock housekeeping: neighbour wait deadlines, loss of the simulator."""
+        self.try_step()
+        if self.last_odom_wall is not None and self.odom_timeout > 0 and \
+                time.monotonic() - self.last_odom_wall > self.odom_timeout:
+            self.get_logger().error(f'no odometry for {self.odom_timeout:.1f} s: the simulator '
+                                    f'(or the robot driver) is gone; exiting')
+            self.exit_code = 3
+            raise SystemExit(3)
+
+    # -- step -------------------------------------------------------------------------------
+    def try_step(self) -> None:
+        """Step once every expected neighbour's state of this tick is in, or at the deadline."""
+        if self.pending is None:
+            return
+        own, tick, deadline = self.pending
+        waiting = (self.expected | set(self.neighbours)) - self.absent - {self.robot_id}
+        missing = [j for j in waiting if j not in self.neighbours or
+                   tick_of(self.neighbours[j].stamp, self.config.control_rate) < tick]
+        if missing and time.monotonic() < deadline:
+            return
+        if missing and self.neighbour_timeout > 0:
+            self.absent.update(missing)
+            self.get_logger().warning(f'tick {tick}: no state from robot(s) {sorted(missing)} '
+                                      f'within {self.neighbour_timeout} s; not waiting for '
+                                      f'them until they are heard again')
+        self.pending = None
+        result = self.core.step(own, list(self.neighbours.values()), own.stamp)
+        self.publish(own, tick, result)
+
+    def publish(self, own: RobotState, tick: int, result: StepResult) -> None:
+        """Send the torques and the diagnostics of a step."""
+        stamp = to_time(own.stamp)
+        cmd = WheelTorques()
+        cmd.header.stamp = stamp
+        cmd.header.frame_id = f'{self.name}/base_link'
+        cmd.right, cmd.left = result.tau_right, result.tau_left
+        if not (math.isfinite(cmd.right) and math.isfinite(cmd.left)):
+            self.get_logger().error(f'tick {tick}: non-finite torque; sending zero')
+            cmd.right = cmd.left = 0.0
+        self.torque_pub.publish(cmd)
+        status = CoverageStatus()
+        status.header.stamp = stamp
+        status.header.frame_id = self.config.frame_id
+        status.robot_id = self.robot_id
+        status.tick = tick
+        status.cell.points = [Point32(x=float(x), y=float(y), z=0.0)
+                              for x, y in result.cell.polygon]
+        status.cell_mass = result.moments.mass
+        status.centroid = Point(x=result.target[0], y=result.target[1], z=0.0)
+        status.position_error = result.position_error
+        status.cell_cost = result.moments.cost
+        status.neighbour_count = result.neighbour_count
+        status.cell_exact = result.cell.exact
+        status.v_desired, status.w_desired = result.command.v, result.command.w
+        status.repulsing_neighbours = result.repulsing
+        status.compute_time = result.compute_time
+        status.rejected_messages = self.rejected
+        self.status_pub.publish(status)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point: ``agent --ros-args -p robot_id:=0 --params-file ...``."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = CoverageAgent()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f'agent: invalid parameter: {exc}', file=sys.stderr)
+        code = 2
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""Small helpers shared by the nodes: topic names, QoS, time, message <-> state conversion."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rcl_interfaces.msg import ParameterDescriptor
+
+AGENT_STATES_TOPIC = '/coverage/agent_states'
+STATUS_TOPIC = '/coverage/status'
+MARKERS_TOPIC = '/coverage/markers'
+SCENARIO_TOPIC = '/coverage/scenario'
+SIM_STATUS_TOPIC = '/coverage/sim_status'
+#: The recorder says it has discovered every publisher it records (latched std_msgs/String).
+RECORDER_READY_TOPIC = '/coverage/recorder_ready'
+
+#: Commands and odometry: every message matters in lockstep.
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+#: Agent states: a late joiner (a restarted agent) gets each robot's latest state at once.
+LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def robot_name(robot_id: int) -> str:
+    """Namespace of a robot: robot_<id>."""
+    return f'robot_{robot_id}'
+
+
+def to_time(seconds: float) -> Time:
+    """builtin_interfaces/Time of a time in seconds (>= 0)."""
+    ns = int(round(seconds * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def from_time(stamp: Time) -> float:
+    """Seconds of a builtin_interfaces/Time."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def tick_of(seconds: float, rate: float) -> int:
+    """Control tick index of a stamp (stamps are k / rate)."""
+    return int(round(seconds * rate))
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float]:
+    """(z, w) of the unit quaternion of a rotation by ``yaw`` about z."""
+    return math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Yaw [rad] of a unit quaternion (REP-103, z up)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def declare(node: Node, name: str, default: Any, description: str,
+            read_only: bool = False) -> Any:
+    """Declare one parameter with a descriptor and return its value (lists as lists)."""
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    value = node.declare_parameter(name, default, descriptor).value
+    return list(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') \
+        else value

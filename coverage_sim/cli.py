@@ -1,0 +1,87 @@
+"""The ``coverage`` command: ``coverage run``, ``coverage analyze``, ``coverage simulate``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from coverage_sim.scenario import ScenarioError, load_scenario
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='coverage', description='Decentralized Voronoi coverage with nonholonomic robots.')
+    sub = parser.add_subparsers(dest='command', required=True)
+    run = sub.add_parser('run', help='run a scenario as a ROS 2 graph and record it')
+    run.add_argument('scenario', help='scenario YAML (config/scenarios/...)')
+    run.add_argument('--out', required=True, help='run directory to create')
+    run.add_argument('--seed', type=int, help='seed of the initial positions')
+    run.add_argument('--duration', type=float, help='sim seconds (default: the scenario)')
+    run.add_argument('--mode', choices=['lockstep', 'realtime'], help='timing mode')
+    run.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                     help='override a scenario field, e.g. --set robots.count=6')
+    run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a private one)')
+    run.add_argument('--no-progress', action='store_true', help='no progress line')
+    ana = sub.add_parser('analyze', help='metrics of a recorded run (a run dir or a bag)')
+    ana.add_argument('path')
+    ana.add_argument('--out', help='where to write summary.json and metrics.csv '
+                                   '(default: the run directory)')
+    sim = sub.add_parser('simulate', help='the reference simulation, one process, no ROS')
+    sim.add_argument('scenario')
+    sim.add_argument('--seed', type=int)
+    sim.add_argument('--set', action='append', default=[], metavar='KEY=VALUE')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``coverage`` console script."""
+    args = _parser().parse_args(argv)
+    if args.command == 'run':
+        overrides = list(args.set)
+        if args.duration is not None:
+            overrides.append(f'duration={args.duration}')
+        if args.mode is not None:
+            overrides.append(f'simulator.mode={args.mode}')
+        try:
+            scenario = load_scenario(args.scenario, overrides, seed=args.seed)
+        except ScenarioError as exc:
+            print(f'coverage: invalid scenario: {exc}', file=sys.stderr)
+            return 2
+        out = Path(args.out)
+        if out.exists() and any(out.iterdir()):
+            print(f'coverage: --out {out} exists and is not empty', file=sys.stderr)
+            return 2
+        from coverage_sim.runner import execute
+        return execute(scenario, out, scenario.mode, progress=not args.no_progress,
+                       domain_id=args.domain_id)
+    if args.command == 'analyze':
+        from coverage_sim.analysis import BagError, analyze
+        path = Path(args.path)
+        out = Path(args.out) if args.out else (path if (path / 'bag').is_dir() else path.parent)
+        try:
+            result = analyze(path, out)
+        except (BagError, ScenarioError, FileNotFoundError) as exc:
+            print(f'coverage: {exc}', file=sys.stderr)
+            return 2
+        print(json.dumps(result, indent=2))
+        return 0
+    if args.command == 'simulate':
+        from coverage_sim.reference import simulate
+        try:
+            scenario = load_scenario(args.scenario, args.set, seed=args.seed)
+        except ScenarioError as exc:
+            print(f'coverage: invalid scenario: {exc}', file=sys.stderr)
+            return 2
+        res = simulate(scenario, metrics_every=10)
+        print(json.dumps({'scenario': scenario.name, 'mse_initial': res.mse[0],
+                          'mse_final': res.mse[-1], 'H_initial': res.H[0], 'H_final': res.H[-1],
+                          'collisions': res.collisions, 'boundary_exits': res.boundary_exits,
+                          'max_error_final_m': res.max_error_final}, indent=2))
+        return 0
+    return 2  # pragma: no cover - argparse requires a command
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,151 @@
+"""The recorder node: every coverage topic into a rosbag2 directory (MCAP storage).
+
+Messages are taken serialized (CDR) straight from DDS and written with the rosbags library,
+with each type's message definition embedded, so ``ros2 bag info``, rosbags, the mcap tools
+and Foxglove read the bag. The scenario (YAML) is the first message, on /coverage/scenario,
+and is also stored in the bag's metadata (custom_data ``scenario``). SIGINT and SIGTERM close
+the bag cleanly.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from ament_index_python.packages import get_package_share_directory
+from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock as RclClock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
+
+from coverage_agents.ros_common import (AGENT_STATES_TOPIC, LATCHED, MARKERS_TOPIC, RELIABLE,
+                                        RECORDER_READY_TOPIC,
+                                        SCENARIO_TOPIC, SIM_STATUS_TOPIC, STATES_QOS,
+                                        STATUS_TOPIC, declare, robot_name)
+
+PARAMETERS = {
+    'robot_count': (1, 'Number of robots whose topics are recorded.'),
+    'output': ('', 'rosbag2 directory to create (must not exist).'),
+    'scenario_file': ('', 'Scenario YAML stored in the bag (optional).'),
+}
+
+
+def coverage_typestore() -> Any:
+    """A Jazzy typestore with the coverage_msgs types registered from their .msg files."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    share = Path(get_package_share_directory('coverage_msgs')) / 'msg'
+    types: dict[str, Any] = {}
+    for path in sorted(share.glob('*.msg')):
+        types.update(get_types_from_msg(path.read_text(), f'coverage_msgs/msg/{path.stem}'))
+    store.register(types)
+    return store
+
+
+def topic_list(n: int) -> list[tuple[str, Any, str, QoSProfile]]:
+    """(topic, rclpy type, ROS type name, QoS) of every recorded topic."""
+    topics = [('/clock', Clock, 'rosgraph_msgs/msg/Clock',
+               QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)),
+              (AGENT_STATES_TOPIC, AgentState, 'coverage_msgs/msg/AgentState', STATES_QOS),
+              (STATUS_TOPIC, CoverageStatus, 'coverage_msgs/msg/CoverageStatus', RELIABLE),
+              (SIM_STATUS_TOPIC, String, 'std_msgs/msg/String', LATCHED),
+              (MARKERS_TOPIC, MarkerArray, 'visualization_msgs/msg/MarkerArray', RELIABLE)]
+    for i in range(n):
+        topics.append((f'/{robot_name(i)}/odom', Odometry, 'nav_msgs/msg/Odometry', RELIABLE))
+        topics.append((f'/{robot_name(i)}/wheel_torques', WheelTorques,
+                       'coverage_msgs/msg/WheelTorques', RELIABLE))
+    return topics
+
+
+class Recorder(Node):
+    """See the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__('recorder')
+        p = {k: declare(self, k, d, text, read_only=True) for k, (d, text) in PARAMETERS.items()}
+        if not p['output']:
+            raise ValueError('output must name the bag directory to create')
+        out = Path(p['output'])
+        if out.exists():
+            raise ValueError(f'output {out} exists already; rosbag2 needs a new directory')
+        store = coverage_typestore()
+        self.writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
+        scenario = Path(p['scenario_file']).read_text() if p['scenario_file'] else ''
+        if scenario:
+            self.writer.set_custom_data('scenario', scenario)
+        self.writer.open()
+        self.count = 0
+        if scenario:
+            conn = self.writer.add_connection(SCENARIO_TOPIC, 'std_msgs/msg/String',
+                                              typestore=store)
+            self.writer.write(conn, time.time_ns(), serialize_message(String(data=scenario)))
+        self.robot_count = int(p['robot_count'])
+        self.ready_pub = self.create_publisher(String, RECORDER_READY_TOPIC, LATCHED)
+        self.ready = False
+        # A wall-clock timer: with use_sim_time there is no ROS time before the first /clock.
+        self.ready_timer = self.create_timer(0.05, self.check_ready,
+                                             clock=RclClock(clock_type=ClockType.STEADY_TIME))
+        for topic, msg_type, type_name, qos in topic_list(self.robot_count):
+            conn = self.writer.add_connection(topic, type_name, typestore=store)
+            self.create_subscription(msg_type, topic,
+                                     lambda data, c=conn: self.on_message(c, data), qos,
+                                     raw=True)
+        self.get_logger().info(f'recording to {out}')
+
+    def check_ready(self) -> None:
+        """Announce readiness once this node has discovered every robot's publishers."""
+        n = self.robot_count
+        if self.count_publishers(AGENT_STATES_TOPIC) < n or not all(
+                self.count_publishers(f'/{robot_name(i)}/wheel_torques') >= 1
+                for i in range(n)):
+            return
+        self.ready = True
+        self.ready_timer.cancel()
+        self.ready_pub.publish(String(data='ready'))
+        self.get_logger().info(f'every publisher of the {n} robots discovered')
+
+    def on_message(self, connection: Any, data: bytes) -> None:
+        """Write one serialized message, stamped with the reception time."""
+        self.writer.write(connection, time.time_ns(), data)
+        self.count += 1
+
+    def close(self) -> None:
+        """Finish the bag (index, statistics, metadata.yaml)."""
+        self.writer.close()
+        # The context may be shut down already (SIGINT), so not through the ROS logger.
+        print(f'[recorder] closed the bag: {self.count} messages', file=sys.stderr)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point: ``recorder --ros-args -p output:=DIR -p robot_count:=N``."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = Recorder()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f'recorder: invalid parameter: {exc}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

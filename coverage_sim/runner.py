@@ -1,0 +1,262 @@
+"""``coverage run``: start the simulator, the recorder and one agent process per robot.
+
+The run directory gets scenario.yaml (resolved), params/ (the ROS parameter files the
+processes were started with), logs/ (one file per process), bag/ and summary.json.
+Each run uses its own ROS_DOMAIN_ID (unless the caller set one) and localhost discovery.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+from coverage_sim.scenario import Scenario
+
+AGENT_MODULE = 'coverage_agents.agent_node'
+SIMULATOR_MODULE = 'coverage_sim.simulator_node'
+RECORDER_MODULE = 'coverage_sim.recorder_node'
+
+
+def ros_params_file(path: Path, params: dict[str, Any]) -> None:
+    """Write a ROS 2 parameter file that applies ``params`` to every node (/**)."""
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}, sort_keys=True))
+
+
+def run_environment(domain_id: int | None = None) -> dict[str, str]:
+    """The environment of the run's processes: a private domain, localhost discovery."""
+    env = dict(os.environ)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    elif 'ROS_DOMAIN_ID' not in env:
+        env['ROS_DOMAIN_ID'] = str(os.getpid() % 100 + 1)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+@dataclass
+class Child:
+    """A process of the run."""
+
+    name: str
+    process: subprocess.Popen[bytes]
+    log: IO[bytes]
+    role: str
+    reported: bool = False
+
+
+@dataclass
+class Run:
+    """A run in progress; see :func:`execute`."""
+
+    scenario: Scenario
+    out: Path
+    env: dict[str, str]
+    children: list[Child] = field(default_factory=list)
+
+    def start(self, name: str, role: str, module: str, ros_args: list[str]) -> Child:
+        """Start one node process, its output into logs/<name>.log."""
+        log = open(self.out / 'logs' / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop
+        cmd = [sys.executable, '-m', module, '--ros-args', *ros_args]
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
+                                stdin=subprocess.DEVNULL)
+        child = Child(name, proc, log, role)
+        self.children.append(child)
+        return child
+
+    def stop(self, children: list[Child], timeout: float = 10.0) -> None:
+        """SIGINT the given processes, SIGKILL those still alive after ``timeout``."""
+        for c in children:
+            if c.process.poll() is None:
+                c.process.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        for c in children:
+            try:
+                c.process.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.process.kill()
+                c.process.wait()
+            c.log.close()
+
+
+def prepare(scenario: Scenario, out: Path, mode: str) -> dict[str, Path]:
+    """Create the run directory with scenario.yaml and the parameter files."""
+    (out / 'logs').mkdir(parents=True)
+    (out / 'params').mkdir()
+    raw = dict(scenario.raw)
+    raw['simulator'] = {**raw.get('simulator', {}), 'mode': mode}
+    (out / 'scenario.yaml').write_text(yaml.safe_dump(raw, sort_keys=False))
+    n = scenario.n_robots
+    agent = dict(scenario.agent_parameters)
+    agent.update({'use_sim_time': True, 'expected_robots': n,
+                  'neighbour_timeout': scenario.barrier_timeout / 2 if mode == 'lockstep'
+                  else 0.0})
+    for key, value in agent.items():
+        if isinstance(value, list):
+            agent[key] = [float(v) for v in value]
+    plant = scenario.plant
+    sim = {
+        'robot_count': n, 'radius': scenario.radius, 'mass': plant.mass,
+        'inertia': plant.inertia, 'wheel_radius': plant.wheel_radius,
+        'half_wheelbase': plant.half_wheelbase, 'friction_v': plant.friction_v,
+        'friction_w': plant.friction_w, 'control_rate': scenario.control_rate,
+        'substeps': scenario.substeps, 'mode': mode, 'recorder': True,
+        'barrier_timeout': scenario.barrier_timeout, 'duration': scenario.duration,
+        'realtime_factor': scenario.realtime_factor,
+        'initial_poses': [float(v) for v in scenario.initial_poses.ravel()],
+        'domain_vertices': [float(c) for v in scenario.domain.vertices for c in v],
+    }
+    paths = {'agents': out / 'params' / 'agents.yaml', 'simulator': out / 'params' /
+             'simulator.yaml'}
+    ros_params_file(paths['agents'], agent)
+    ros_params_file(paths['simulator'], sim)
+    return paths
+
+
+def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
+            domain_id: int | None = None) -> int:
+    """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C)."""
+    from coverage_sim.analysis import analyze
+
+    paths = prepare(scenario, out, mode)
+    env = run_environment(domain_id)
+    run = Run(scenario, out, env)
+    n = scenario.n_robots
+    wall0 = time.monotonic()
+    code = 0
+    dropped: list[int] = []
+    print(f'[coverage] {scenario.name}: {n} robots, {mode}, {scenario.duration} s sim time, '
+          f'ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, output {out}', flush=True)
+    try:
+        recorder = run.start('recorder', 'recorder', RECORDER_MODULE, [
+            '-p', f'output:={out / "bag"}', '-p', f'robot_count:={n}',
+            '-p', f'scenario_file:={out / "scenario.yaml"}', '-p', 'use_sim_time:=true'])
+        for i in range(n):
+            run.start(f'robot_{i}', 'agent', AGENT_MODULE, [
+                '-r', f'__ns:=/robot_{i}', '--params-file', str(paths['agents']),
+                '-p', f'robot_id:={i}'])
+        simulator = run.start('simulator', 'simulator', SIMULATOR_MODULE,
+                              ['--params-file', str(paths['simulator'])])
+        watcher = ProgressWatcher(env, scenario) if progress else None
+        while True:
+            if watcher:
+                watcher.poll(0.2)
+            else:
+                time.sleep(0.2)
+            sim_rc = simulator.process.poll()
+            if recorder.process.poll() is not None:
+                print(f'\n[coverage] ERROR: the recorder exited with code '
+                      f'{recorder.process.returncode}; see {out}/logs/recorder.log',
+                      file=sys.stderr)
+                code = 1
+                break
+            for c in run.children:
+                if c.role == 'agent' and not c.reported and c.process.poll() is not None:
+                    c.reported = True
+                    rid = int(c.name.split('_')[1])
+                    dropped.append(rid)
+                    print(f'\n[coverage] agent {c.name} exited with code '
+                          f'{c.process.returncode}; the swarm goes on without it '
+                          f'(see logs/{c.name}.log)', file=sys.stderr)
+            if sim_rc is not None:
+                if sim_rc != 0:
+                    print(f'\n[coverage] ERROR: the simulator exited with code {sim_rc}; see '
+                          f'{out}/logs/simulator.log', file=sys.stderr)
+                    code = 1
+                break
+        if watcher:
+            watcher.close()
+    except KeyboardInterrupt:
+        print('\n[coverage] interrupted; stopping every process', file=sys.stderr)
+        code = 130
+    finally:
+        time.sleep(0.5)  # let the recorder take the last messages
+        agents = [c for c in run.children if c.role == 'agent']
+        others = [c for c in run.children if c.role == 'simulator']
+        run.stop(agents + others)
+        run.stop([c for c in run.children if c.role == 'recorder'])
+    wall = time.monotonic() - wall0
+    try:
+        result = analyze(out / 'bag', out)
+    except Exception as exc:  # noqa: BLE001 - report, keep the exit code meaningful
+        print(f'[coverage] could not analyse the bag: {exc}', file=sys.stderr)
+        return code or 1
+    result.update({'wall_time_s': wall, 'mode': mode,
+                   'real_time_factor': result['sim_time_s'] / wall if wall > 0 else None,
+                   'dropped_robots': sorted(set(dropped) | set(result['dropped_robots']))})
+    (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
+    print(f'[coverage] done in {wall:.1f} s wall (real-time factor '
+          f'{result["real_time_factor"]:.2f}): MSE {result["mse_initial"]:.3g} -> '
+          f'{result["mse_final"]:.3g} m^2, collisions {result["collisions"]}; '
+          f'results in {out}', flush=True)
+    return code
+
+
+class ProgressWatcher:
+    """A small node of the runner's own: sim time, MSE (from the agents' status) and
+    collisions (from the simulator's status) for the progress line."""
+
+    def __init__(self, env: dict[str, str], scenario: Scenario) -> None:
+        os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        import rclpy
+        from coverage_msgs.msg import CoverageStatus
+        from rclpy.context import Context
+        from std_msgs.msg import String
+
+        from coverage_agents.ros_common import LATCHED, RELIABLE, SIM_STATUS_TOPIC, STATUS_TOPIC
+        self.rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, args=[])
+        self.node = rclpy.create_node('coverage_runner', context=self.context)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.duration = scenario.duration
+        self.errors: dict[int, float] = {}
+        self.sim: dict[str, Any] = {}
+        self.node.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE)
+        self.node.create_subscription(String, SIM_STATUS_TOPIC,
+                                      lambda m: self.sim.update(json.loads(m.data)), LATCHED)
+        self.last_print = 0.0
+
+    def on_status(self, msg: Any) -> None:
+        """Keep each robot's latest position error."""
+        self.errors[msg.robot_id] = msg.position_error
+
+    def poll(self, seconds: float) -> None:
+        """Spin for ``seconds`` and redraw the progress line (at most every 0.5 s)."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
+        if time.monotonic() - self.last_print < 0.5 or not self.sim:
+            return
+        self.last_print = time.monotonic()
+        t = float(self.sim.get('t', 0.0))
+        frac = min(1.0, t / self.duration) if self.duration > 0 else 0.0
+        bar = '#' * int(30 * frac) + '-' * (30 - int(30 * frac))
+        mse = (sum(e * e for e in self.errors.values()) / len(self.errors)
+               if self.errors else float('nan'))
+        line = (f'\r[{bar}] t={t:6.2f}/{self.duration:.1f} s  MSE={mse:.3e} m^2  '
+                f'collisions={self.sim.get("collisions", 0)}  '
+                f'dropped={self.sim.get("dropped", [])}')
+        stream = sys.stdout
+        stream.write(line if stream.isatty() else line.lstrip('\r') + '\n')
+        stream.flush()
+
+    def close(self) -> None:
+        """Destroy the node and its context."""
+        if sys.stdout.isatty():
+            print()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)

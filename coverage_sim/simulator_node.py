@@ -1,0 +1,294 @@
+"""The simulator node: the robots' plant, the clock, odometry, and the tick barrier.
+
+Callbacks only store the latest torques; the plant is integrated tick by tick:
+
+* lockstep (default): publish /clock and every /robot_<i>/odom for tick k, wait until every
+  live robot's torques stamped t_k have arrived (at most ``barrier_timeout`` wall seconds; a
+  silent robot is dropped from the barrier with a warning and stays where it stopped), then
+  integrate the tick. Results do not depend on machine load.
+* realtime: a wall-clock timer integrates one tick per period with the latest torques, as a
+  real robot's driver would; a robot silent for ``barrier_timeout`` is stopped.
+
+Collisions (centre distance < r_i + r_j, robots may overlap) and boundary exits are counted
+and published with the sim time on /coverage/sim_status (std_msgs/String, JSON).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+
+import numpy as np
+import rclpy
+from coverage_msgs.msg import WheelTorques
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import String
+
+from coverage_agents.dynamics import DriveModel
+from coverage_agents.geometry import ConvexDomain
+from coverage_agents.ros_common import (AGENT_STATES_TOPIC, LATCHED, RECORDER_READY_TOPIC,
+                                        RELIABLE, SIM_STATUS_TOPIC, declare,
+                                        from_time, robot_name, tick_of, to_time,
+                                        yaw_to_quaternion)
+from coverage_sim.metrics import ContactCounter
+from coverage_sim.plant import Plant
+
+PARAMETERS = {
+    'robot_count': (1, 'Number of robots, ids 0..n-1.'),
+    'initial_poses': ([1.0, 1.0, 1.5707963267948966], 'Flat [x, y, theta] per robot [m, rad].'),
+    'radius': (0.08, 'Physical radius of every robot [m].'),
+    'mass': (1.0, 'Mass of every robot [kg].'),
+    'inertia': (0.5, 'Yaw inertia [kg m^2].'),
+    'wheel_radius': (0.03, 'Wheel radius [m].'),
+    'half_wheelbase': (0.0, 'Half wheel base [m]; 0 means 0.85 * radius.'),
+    'friction_v': (0.0, 'Viscous friction on v [N s/m].'),
+    'friction_w': (0.0, 'Viscous friction on w [N m s/rad].'),
+    'control_rate': (20.0, 'Tick rate [Hz].'),
+    'substeps': (10, 'RK4 steps per tick.'),
+    'mode': ('lockstep', 'lockstep or realtime.'),
+    'barrier_timeout': (2.0, 'Wall seconds a tick waits for a silent robot before dropping it.'),
+    'startup_timeout': (30.0, 'Wall seconds to wait for every agent to connect at start.'),
+    'recorder': (False, 'Also wait at start until a recorder subscribes to every topic.'),
+    'settle_time': (1.0, 'Wall seconds to wait after everyone is connected, so that every '
+                         'peer has matched every other before tick 0.'),
+    'duration': (0.0, 'Sim seconds after which the simulator exits (0: run until stopped).'),
+    'realtime_factor': (1.0, 'Realtime mode: sim seconds per wall second.'),
+    'frame_id': ('world', 'World frame of the odometry poses.'),
+    'domain_vertices': ([0.0, 0.0, 2.0, 0.0, 2.0, 2.0, 0.0, 2.0], 'Domain, for boundary exits.'),
+    'torque_limit_accepted': (1e3, 'Commands with |torque| above this [N m] are rejected.'),
+}
+
+
+class Simulator(Node):
+    """See the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__('simulator')
+        p = {k: declare(self, k, d, text, read_only=True) for k, (d, text) in PARAMETERS.items()}
+        n = int(p['robot_count'])
+        if n < 1:
+            raise ValueError(f'robot_count must be >= 1, got {n}')
+        poses = np.asarray(p['initial_poses'], dtype=float)
+        if poses.shape != (3 * n,) or not np.all(np.isfinite(poses)):
+            raise ValueError(f'initial_poses must hold 3 finite numbers per robot ({3 * n}), '
+                             f'got {poses.size}')
+        if p['mode'] not in ('lockstep', 'realtime'):
+            raise ValueError(f'mode must be lockstep or realtime, got {p["mode"]!r}')
+        for k in ('control_rate', 'barrier_timeout', 'realtime_factor', 'radius'):
+            if not (math.isfinite(float(p[k])) and float(p[k]) > 0):
+                raise ValueError(f'{k} must be > 0, got {p[k]}')
+        radius = float(p['radius'])
+        model = DriveModel(float(p['mass']), float(p['inertia']), float(p['wheel_radius']),
+                           float(p['half_wheelbase']) or 0.85 * radius,
+                           float(p['friction_v']), float(p['friction_w']))
+        flat = list(p['domain_vertices'])
+        self.domain = ConvexDomain.from_vertices(
+            [flat[i:i + 2] for i in range(0, len(flat), 2)], name='domain_vertices')
+        state = np.column_stack([poses.reshape(n, 3), np.zeros((n, 2))])
+        self.plant = Plant([model] * n, state, int(p['substeps']))
+        self.n = n
+        self.rate = float(p['control_rate'])
+        self.dt = 1.0 / self.rate
+        self.mode = p['mode']
+        self.barrier_timeout = float(p['barrier_timeout'])
+        self.startup_timeout = float(p['startup_timeout'])
+        self.duration = float(p['duration'])
+        self.frame_id = p['frame_id']
+        self.torque_limit = float(p['torque_limit_accepted'])
+        self.counter = ContactCounter(np.full(n, radius), self.domain)
+        self.tick = 0
+        self.torques = np.zeros((n, 2))
+        self.received: dict[int, float] = {}        # robot -> wall time of its last command
+        self.arrived: set[int] = set()              # robots whose tick-k command is in
+        self.live = np.ones(n, dtype=bool)
+        self.dropped: set[int] = set()
+        self.rejected = 0
+        self.started = False
+        self.connected_at: float | None = None
+        self.expect_recorder = bool(p['recorder'])
+        self.settle_time = float(p['settle_time'])
+        self.recorder_ready = False
+        if self.expect_recorder:
+            self.create_subscription(String, RECORDER_READY_TOPIC, self.on_recorder_ready,
+                                     LATCHED)
+        self.start_wall = time.monotonic()
+        self.deadline = math.inf
+        self.clock_pub = self.create_publisher(ClockMsg, '/clock',
+                                               QoSProfile(depth=10,
+                                                          reliability=ReliabilityPolicy.RELIABLE))
+        self.odom_pubs = [self.create_publisher(Odometry, f'/{robot_name(i)}/odom', RELIABLE)
+                          for i in range(n)]
+        self.status_pub = self.create_publisher(String, SIM_STATUS_TOPIC, LATCHED)
+        for i in range(n):
+            self.create_subscription(WheelTorques, f'/{robot_name(i)}/wheel_torques',
+                                     lambda msg, i=i: self.on_torques(i, msg), RELIABLE)
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.mode == 'lockstep':
+            self.create_timer(0.005, self.on_lockstep_timer, clock=wall)
+        else:
+            self.create_timer(self.dt / float(p['realtime_factor']), self.on_realtime_timer,
+                              clock=wall)
+        self.get_logger().info(f'{n} robots, {self.mode}, {self.rate} Hz, waiting for agents')
+
+    # -- input ------------------------------------------------------------------------------
+    def on_torques(self, i: int, msg: WheelTorques) -> None:
+        """Store a robot's command (validated); in lockstep, only the one for this tick."""
+        if not (math.isfinite(msg.right) and math.isfinite(msg.left)) or \
+                max(abs(msg.right), abs(msg.left)) > self.torque_limit:
+            self.rejected += 1
+            self.get_logger().warning(f'rejected torques of robot {i}: right={msg.right} '
+                                      f'left={msg.left}', throttle_duration_sec=2.0)
+            return
+        k = tick_of(from_time(msg.header.stamp), self.rate)
+        if self.mode == 'lockstep' and k != self.tick:
+            return  # a late answer to a tick already integrated, or not yet asked for
+        self.torques[i] = (msg.right, msg.left)
+        self.received[i] = time.monotonic()
+        if i in self.dropped:
+            self.dropped.discard(i)
+            self.live[i] = True
+            self.get_logger().info(f'robot {i} is back in the barrier')
+        self.arrived.add(i)
+        if self.mode == 'lockstep':
+            self.try_advance()
+
+    def on_recorder_ready(self, msg: String) -> None:
+        """The recorder has discovered every robot's publishers."""
+        self.recorder_ready = True
+
+    # -- lockstep -----------------------------------------------------------------------------
+    def connected(self) -> bool:
+        """Every robot's agent subscribes to its odometry, publishes its torques and its state
+        (and the recorder, if one is expected, subscribes to them all)."""
+        rec = 1 if self.expect_recorder else 0
+        if self.expect_recorder and not self.recorder_ready:
+            return False
+        if self.count_publishers(AGENT_STATES_TOPIC) < self.n or \
+                self.count_subscribers(AGENT_STATES_TOPIC) < self.n + rec:
+            return False
+        return all(self.count_subscribers(f'/{robot_name(i)}/odom') >= 1 + rec and
+                   self.count_publishers(f'/{robot_name(i)}/wheel_torques') >= 1 and
+                   self.count_subscribers(f'/{robot_name(i)}/wheel_torques') >= 1 + rec
+                   for i in range(self.n))
+
+    def on_lockstep_timer(self) -> None:
+        """Start once connected; drop robots that miss the barrier deadline."""
+        if not self.started:
+            now = time.monotonic()
+            if self.connected_at is None and self.connected():
+                self.connected_at = now
+                self.get_logger().info('every agent is connected')
+            if self.connected_at is not None and now - self.connected_at >= self.settle_time:
+                self.started = True
+            elif now - self.start_wall > self.startup_timeout:
+                self.get_logger().warning('not every agent connected; starting anyway')
+                self.started = True
+            if self.started:
+                self.publish_tick()
+            return
+        if time.monotonic() > self.deadline:
+            missing = [i for i in range(self.n) if self.live[i] and i not in self.arrived]
+            self.get_logger().warning(f'tick {self.tick}: no torques from robot(s) {missing} '
+                                      f'within {self.barrier_timeout} s; dropped from the '
+                                      f'barrier, they stay where they are')
+            for i in missing:
+                self.live[i] = False
+                self.dropped.add(i)
+            self.try_advance()
+
+    def try_advance(self) -> None:
+        """Integrate the tick once every live robot has answered."""
+        if not self.started or any(self.live[i] and i not in self.arrived
+                                   for i in range(self.n)):
+            return
+        self.advance()
+
+    def advance(self) -> None:
+        """Integrate one tick, then publish the next (or finish)."""
+        self.plant.state[~self.live, 3:5] = 0.0
+        self.plant.step(self.torques, self.dt, active=self.live)
+        self.tick += 1
+        self.arrived = set()
+        self.publish_tick()
+
+    # -- realtime ---------------------------------------------------------------------------
+    def on_realtime_timer(self) -> None:
+        """One tick on the wall clock with whatever commands are held."""
+        if not self.started:
+            self.started = True
+            self.publish_tick()
+            return
+        now = time.monotonic()
+        for i in range(self.n):
+            silent = now - self.received.get(i, self.start_wall) > self.barrier_timeout
+            if silent and self.live[i] and self.tick * self.dt > self.barrier_timeout:
+                self.get_logger().warning(f'robot {i}: no command for {self.barrier_timeout} '
+                                          f's; stopped')
+                self.live[i] = False
+                self.dropped.add(i)
+        self.advance()
+
+    # -- output -----------------------------------------------------------------------------
+    def publish_tick(self) -> None:
+        """Publish /clock, odometry and the status of the current tick; exit at the end."""
+        t = self.tick * self.dt
+        stamp = to_time(t)
+        self.clock_pub.publish(ClockMsg(clock=stamp))
+        new_c, new_e = self.counter.update(self.plant.state[:, :2])
+        if new_c:
+            self.get_logger().info(f't={t:.2f} s: {new_c} new collision(s)',
+                                   throttle_duration_sec=1.0)
+        for i, (x, y, theta, v, w) in enumerate(self.plant.state):
+            msg = Odometry()
+            msg.header.stamp = stamp
+            msg.header.frame_id = self.frame_id
+            msg.child_frame_id = f'{robot_name(i)}/base_link'
+            msg.pose.pose.position.x = float(x)
+            msg.pose.pose.position.y = float(y)
+            qz, qw = yaw_to_quaternion(float(theta))
+            msg.pose.pose.orientation.z = qz
+            msg.pose.pose.orientation.w = qw
+            msg.twist.twist.linear.x = float(v)
+            msg.twist.twist.angular.z = float(w)
+            self.odom_pubs[i].publish(msg)
+        self.status_pub.publish(String(data=json.dumps({
+            't': t, 'tick': self.tick, 'collisions': self.counter.collisions,
+            'boundary_exits': self.counter.boundary_exits, 'dropped': sorted(self.dropped),
+            'rejected': self.rejected})))
+        self.deadline = time.monotonic() + self.barrier_timeout
+        if self.duration > 0 and t >= self.duration - 1e-9:
+            self.get_logger().info(f'reached {self.duration} s sim time: done')
+            raise SystemExit(0)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point: ``simulator --ros-args --params-file ...``."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = Simulator()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f'simulator: invalid parameter: {exc}', file=sys.stderr)
+        code = 2
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
