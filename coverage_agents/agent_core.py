@@ -12,8 +12,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from coverage_agents.config import AgentConfig
-from coverage_agents.control import (KinematicCommand, clamp, computed_torque, heading_rate,
-                                     kinematic_law, repulsion_gradient)
+from coverage_agents.control import (
+    KinematicCommand,
+    clamp,
+    computed_torque,
+    heading_rate,
+    kinematic_law,
+    repulsion_gradient,
+)
 from coverage_agents.geometry import Cell, Point, voronoi_cell
 from coverage_agents.integration import CellMoments, cell_moments
 
@@ -21,7 +27,8 @@ from coverage_agents.integration import CellMoments, cell_moments
 @dataclass(frozen=True)
 class RobotState:
     """What is known of a robot at time ``stamp`` [s]: planar pose [m, rad] in the world
-    frame, body velocities [m/s, rad/s] and physical radius [m]."""
+    frame, body velocities [m/s, rad/s] and physical radius [m].
+    """
 
     robot_id: int
     x: float
@@ -56,7 +63,8 @@ class StepResult:
 
 class AgentCore:
     """The decentralized controller of one robot, with the little memory it needs
-    (the previous desired velocities and heading, for the finite differences)."""
+    (the previous desired velocities and heading, for the finite differences).
+    """
 
     def __init__(self, config: AgentConfig) -> None:
         self.config = config
@@ -69,7 +77,8 @@ class AgentCore:
     def visible(self, own: RobotState, others: Sequence[RobotState],
                 now: float) -> list[RobotState]:
         """The neighbour states this robot may use at ``now``: other ids, finite, not older
-        than the staleness bound, within the communication range."""
+        than the staleness bound, within the communication range.
+        """
         cfg = self.config
         out = []
         for s in others:

@@ -25,9 +25,19 @@ from rclpy.node import Node
 
 from coverage_agents.agent_core import AgentCore, RobotState, StepResult
 from coverage_agents.config import AGENT_PARAMETERS, READ_ONLY, agent_config
-from coverage_agents.ros_common import (AGENT_STATES_TOPIC, LATCHED, RELIABLE, STATES_QOS,
-                                        STATUS_TOPIC, declare, from_time, quaternion_to_yaw,
-                                        robot_name, tick_of, to_time)
+from coverage_agents.ros_common import (
+    AGENT_STATES_TOPIC,
+    LATCHED,
+    RELIABLE,
+    STATES_QOS,
+    STATUS_TOPIC,
+    declare,
+    from_time,
+    quaternion_to_yaw,
+    robot_name,
+    tick_of,
+    to_time,
+)
 
 EXTRA_PARAMETERS = {
     'expected_robots': (0, 'Team size: at tick 0 wait for robots 0..n-1 (0: only those heard).'),
@@ -134,7 +144,7 @@ class CoverageAgent(Node):
         if msg.robot_id == self.robot_id:
             if (stamp, msg.x, msg.y) != self.last_published:
                 self.duplicates += 1
-                self.reject(f'a state from another robot claiming this robot\'s id '
+                self.reject(f"a state from another robot claiming this robot's id "
                             f'{self.robot_id} (duplicate robot id)')
             return None
         if stamp > self.last_odom_stamp + 10.0 * self.config.staleness and \

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class DriveModel:
     """Mass m [kg], yaw inertia I [kg m^2], wheel radius r_w [m], half wheel base L [m],
-    viscous friction c_v [N s/m] and c_w [N m s/rad]."""
+    viscous friction c_v [N s/m] and c_w [N m s/rad].
+    """
 
     mass: float
     inertia: float

@@ -123,7 +123,8 @@ class ConvexDomain:
 
     def boundary_distance(self, point: Sequence[float]) -> float:
         """Signed distance [m] from the point to the boundary: > 0 inside, < 0 outside
-        (outside, the largest violation over the edges' lines, a lower bound of the distance)."""
+        (outside, the largest violation over the edges' lines, a lower bound of the distance).
+        """
         x, y = float(point[0]), float(point[1])
         n = len(self.vertices)
         best = math.inf

@@ -150,8 +150,8 @@ def _grid(polygon: Polygon, generator: Point, density: Density,
     # Cell-centred grid points on the global lattice, so neighbouring cells share no point.
     ix = np.arange(math.floor(lo[0] / resolution), math.ceil(hi[0] / resolution))
     iy = np.arange(math.floor(lo[1] / resolution), math.ceil(hi[1] / resolution))
-    gx, gy = np.meshgrid((ix + 0.5) * resolution, (iy + 0.5) * resolution)
-    gx, gy = gx.ravel(), gy.ravel()
+    mx_, my_ = np.meshgrid((ix + 0.5) * resolution, (iy + 0.5) * resolution)
+    gx, gy = mx_.ravel(), my_.ravel()
     inside = np.ones(gx.shape, dtype=bool)
     nxt = np.roll(poly, -1, axis=0)
     for (ax, ay), (bx, by) in zip(poly, nxt):

@@ -6,9 +6,9 @@ import math
 from typing import Any
 
 from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rcl_interfaces.msg import ParameterDescriptor
 
 AGENT_STATES_TOPIC = '/coverage/agent_states'
 STATUS_TOPIC = '/coverage/status'

@@ -29,7 +29,8 @@ class BagError(ValueError):
 @dataclass(frozen=True)
 class RunData:
     """What a bag holds, per tick: t (T,), states (T, n, 5) of x, y, theta, v, w, torques
-    (T, n, 2) (NaN where none was recorded), and the scenario."""
+    (T, n, 2) (NaN where none was recorded), and the scenario.
+    """
 
     scenario: Scenario
     t: NDArray[np.float64]

@@ -58,7 +58,8 @@ def coverage_frame(xy: NDArray[np.float64], domain: ConvexDomain,
 class ContactCounter:
     """Counts collisions as events: a pair whose disks start to overlap (centre distance
     < r_i + r_j) counts once, again only after it has separated; and boundary exits: a robot
-    whose centre leaves the domain counts once per exit."""
+    whose centre leaves the domain counts once per exit.
+    """
 
     def __init__(self, radii: NDArray[np.float64], domain: ConvexDomain) -> None:
         self.radii = np.asarray(radii, dtype=float)

@@ -58,7 +58,8 @@ class Plant:
         Robots not ``active`` (dropped, stopped) keep their state unchanged.
         """
         tau = np.asarray(torques, dtype=float).reshape(-1, 2)
-        wrench = np.array([m.wrench(float(r), float(l)) for m, (r, l) in zip(self.models, tau)])
+        wrench = np.array([m.wrench(float(right), float(left))
+                           for m, (right, left) in zip(self.models, tau)])
         force, torque = wrench[:, 0], wrench[:, 1]
         h = dt / self.substeps
         s = self.state

@@ -18,7 +18,8 @@ import rclpy
 from ament_index_python.packages import get_package_share_directory
 from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
 from nav_msgs.msg import Odometry
-from rclpy.clock import Clock as RclClock, ClockType
+from rclpy.clock import Clock as RclClock
+from rclpy.clock import ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -29,10 +30,19 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-from coverage_agents.ros_common import (AGENT_STATES_TOPIC, LATCHED, MARKERS_TOPIC, RELIABLE,
-                                        RECORDER_READY_TOPIC,
-                                        SCENARIO_TOPIC, SIM_STATUS_TOPIC, STATES_QOS,
-                                        STATUS_TOPIC, declare, robot_name)
+from coverage_agents.ros_common import (
+    AGENT_STATES_TOPIC,
+    LATCHED,
+    MARKERS_TOPIC,
+    RECORDER_READY_TOPIC,
+    RELIABLE,
+    SCENARIO_TOPIC,
+    SIM_STATUS_TOPIC,
+    STATES_QOS,
+    STATUS_TOPIC,
+    declare,
+    robot_name,
+)
 
 PARAMETERS = {
     'robot_count': (1, 'Number of robots whose topics are recorded.'),

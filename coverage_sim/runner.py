@@ -204,7 +204,8 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
 
 class ProgressWatcher:
     """A small node of the runner's own: sim time, MSE (from the agents' status) and
-    collisions (from the simulator's status) for the progress line."""
+    collisions (from the simulator's status) for the progress line.
+    """
 
     def __init__(self, env: dict[str, str], scenario: Scenario) -> None:
         os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']

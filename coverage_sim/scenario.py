@@ -16,8 +16,12 @@ from typing import Any
 import numpy as np
 import yaml
 
-from coverage_agents.config import (AGENT_PARAMETERS, AgentConfig, agent_config,
-                                    density_params_from_config)
+from coverage_agents.config import (
+    AGENT_PARAMETERS,
+    AgentConfig,
+    agent_config,
+    density_params_from_config,
+)
 from coverage_agents.density import Density, density_from_config
 from coverage_agents.dynamics import DriveModel
 from coverage_agents.geometry import ConvexDomain
@@ -114,7 +118,8 @@ def _number(value: Any, name: str, *, positive: bool = False, minimum: float | N
 def load_scenario(source: str | Path | Mapping[str, Any],
                   overrides: Sequence[str] = (), seed: int | None = None) -> Scenario:
     """Read (a path) or take (a mapping) a scenario, apply ``key.sub=value`` overrides
-    (values parsed as YAML) and the seed, validate it and resolve the initial poses."""
+    (values parsed as YAML) and the seed, validate it and resolve the initial poses.
+    """
     if isinstance(source, Mapping):
         raw: Any = copy.deepcopy(dict(source))
     else:
@@ -261,7 +266,8 @@ def resolve(raw: dict[str, Any]) -> Scenario:
 def random_safe_positions(domain: ConvexDomain, count: int, radius: float, clearance: float,
                           seed: int, attempts: int = 200000) -> np.ndarray:
     """``count`` uniformly random positions whose disks lie in the domain and do not overlap
-    (centre distance >= 2r + clearance); reproducible from ``seed``."""
+    (centre distance >= 2r + clearance); reproducible from ``seed``.
+    """
     rng = np.random.default_rng(seed)
     verts = np.asarray(domain.vertices)
     lo, hi = verts.min(axis=0), verts.max(axis=0)

@@ -33,10 +33,19 @@ from std_msgs.msg import String
 
 from coverage_agents.dynamics import DriveModel
 from coverage_agents.geometry import ConvexDomain
-from coverage_agents.ros_common import (AGENT_STATES_TOPIC, LATCHED, RECORDER_READY_TOPIC,
-                                        RELIABLE, SIM_STATUS_TOPIC, declare,
-                                        from_time, robot_name, tick_of, to_time,
-                                        yaw_to_quaternion)
+from coverage_agents.ros_common import (
+    AGENT_STATES_TOPIC,
+    LATCHED,
+    RECORDER_READY_TOPIC,
+    RELIABLE,
+    SIM_STATUS_TOPIC,
+    declare,
+    from_time,
+    robot_name,
+    tick_of,
+    to_time,
+    yaw_to_quaternion,
+)
 from coverage_sim.metrics import ContactCounter
 from coverage_sim.plant import Plant
 
@@ -166,7 +175,8 @@ class Simulator(Node):
     # -- lockstep -----------------------------------------------------------------------------
     def connected(self) -> bool:
         """Every robot's agent subscribes to its odometry, publishes its torques and its state
-        (and the recorder, if one is expected, subscribes to them all)."""
+        (and the recorder, if one is expected, subscribes to them all).
+        """
         rec = 1 if self.expect_recorder else 0
         if self.expect_recorder and not self.recorder_ready:
             return False

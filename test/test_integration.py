@@ -40,7 +40,7 @@ def reference_moments(polygon, density, p):
         a, b, c = poly[0], poly[k], poly[k + 1]
         jac = abs((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
         for i in range(4):
-            def f(v, u, i=i):
+            def f(v, u, i=i, a=a, b=b, c=c, jac=jac):
                 q = a + u * (b - a) + v * (c - a)
                 ph = float(density(q[0], q[1])) * jac
                 return (ph, q[0] * ph, q[1] * ph,

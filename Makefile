@@ -1,0 +1,31 @@
+# The README's commands. Each target sets up what it needs first (scripts/setup.sh is
+# idempotent and takes a few seconds when nothing changed).
+SHELL := /bin/bash
+ENV := source scripts/env.sh
+OUT ?= runs/demo
+PYTEST_ARGS ?=
+
+.PHONY: setup demo test lint bench-core clean
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	@echo "[make demo] running config/scenarios/s3_bimodal.yaml (20 robots, lockstep) into $(OUT)"
+	@rm -rf $(OUT)
+	@$(ENV) && coverage run config/scenarios/s3_bimodal.yaml --out $(OUT)
+	@echo "[make demo] results: $(OUT)/summary.json, $(OUT)/metrics.csv, bag in $(OUT)/bag"
+
+test: setup
+	@echo "[make test] lint, then pytest (unit tests of the core, then real ROS 2 processes)"
+	@$(ENV) && ruff check coverage_agents coverage_sim test && mypy && \
+	  python -m pytest -q -p no:cacheprovider $(PYTEST_ARGS) test
+
+lint: setup
+	@$(ENV) && ruff check coverage_agents coverage_sim test
+
+bench-core: setup
+	@$(ENV) && python -m coverage_agents.bench_core
+
+clean:
+	rm -rf build install log .venv runs

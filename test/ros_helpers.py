@@ -1,0 +1,64 @@
+"""Helpers for tests that start real ROS 2 processes: private domains, PIDs, deadlines."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+_counter = itertools.count()
+
+
+def private_domain() -> int:
+    """A ROS_DOMAIN_ID for one test (110..229), distinct within this pytest process."""
+    return 110 + (os.getpid() * 7 + next(_counter)) % 120
+
+
+def ros_env(domain: int) -> dict[str, str]:
+    """The environment of a test's processes: its own domain, localhost discovery."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def executable(name: str) -> Path:
+    """The installed console script lib/nonholonomic_coverage/<name>."""
+    return ROOT / 'install' / 'nonholonomic_coverage' / 'lib' / 'nonholonomic_coverage' / name
+
+
+def coverage(args: list[str], domain: int, timeout: float = 300.0) -> subprocess.CompletedProcess:
+    """Run the ``coverage`` CLI to completion in its own domain."""
+    return subprocess.run([str(executable('coverage')), *args], env=ros_env(domain),
+                          capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    """SIGINT a process we started (by its PID), SIGKILL it if it does not exit in time."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        return proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise
+
+
+def wait_for_line(path: Path, text: str, timeout: float = 30.0) -> bool:
+    """True once ``text`` appears in the file at ``path``, False at the deadline."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors='replace'):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+PYTHON = sys.executable

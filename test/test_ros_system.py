@@ -1,0 +1,114 @@
+"""The ROS 2 graph end to end: real processes, real DDS, real rosbag2 files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from coverage_sim.analysis import read_bag
+from coverage_sim.plant import pairwise_min_distance
+from coverage_sim.reference import simulate
+from coverage_sim.scenario import load_scenario
+from ros_helpers import ROOT, coverage, private_domain
+
+pytestmark = pytest.mark.ros
+S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
+S3 = str(ROOT / 'config' / 'scenarios' / 's3_gaussian.yaml')
+
+
+def run(tmp_path, name, scenario, *args):
+    out = tmp_path / name
+    res = coverage(['run', scenario, '--out', str(out), '--no-progress', *args],
+                   private_domain())
+    assert res.returncode == 0, res.stdout + res.stderr
+    return out, json.loads((out / 'summary.json').read_text())
+
+
+@pytest.fixture(scope='module')
+def lockstep_runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp('lockstep')
+    args = ['--seed', '3', '--set', 'robots.count=5', '--duration', '6']
+    return [run(tmp, f'run{k}', S1, *args) for k in range(2)]
+
+
+def test_lockstep_run_reproduces_the_reference_simulation(lockstep_runs):
+    out, summary = lockstep_runs[0]
+    data = read_bag(out / 'bag')
+    ref = simulate(load_scenario(out / 'scenario.yaml'), ticks=len(data.t) - 1,
+                   metrics_every=20)
+    assert len(data.t) == 121
+    assert np.abs(data.states[-1, :, :2] - ref.states[-1, :, :2]).max() < 1e-6
+    assert summary['n_robots'] == 5 and summary['mode'] == 'lockstep'
+
+
+def test_two_lockstep_runs_with_the_same_seed_are_identical(lockstep_runs):
+    a = read_bag(lockstep_runs[0][0] / 'bag')
+    b = read_bag(lockstep_runs[1][0] / 'bag')
+    assert a.states.shape == b.states.shape
+    assert np.array_equal(a.states, b.states)
+
+
+def test_scenario_1_run_converges_and_the_bag_holds_every_topic(lockstep_runs):
+    out, summary = lockstep_runs[0]
+    assert summary['mse_final'] < summary['mse_initial'] / 1000
+    assert summary['H_final'] < summary['H_initial']
+    counts = read_bag(out / 'bag').topic_counts
+    ticks = 121
+    assert counts['/clock'] == ticks
+    for i in range(5):
+        assert counts[f'/robot_{i}/odom'] == ticks
+        # Agents also answer the last tick's odometry (the simulator no longer needs it).
+        assert counts[f'/robot_{i}/wheel_torques'] == ticks
+    assert counts['/coverage/agent_states'] == 5 * ticks
+    assert counts['/coverage/status'] == 5 * ticks
+    assert counts['/coverage/scenario'] == 1
+    for key in ('n_robots', 'seed', 'mode', 'sim_time_s', 'wall_time_s', 'real_time_factor',
+                'H_initial', 'H_final', 'mse_initial', 'mse_final', 'converged_time_s',
+                'min_pair_distance_m', 'collisions', 'boundary_exits', 'dropped_robots'):
+        assert key in summary
+    assert {p.name for p in (out / 'logs').iterdir()} == \
+        {'recorder.log', 'simulator.log'} | {f'robot_{i}.log' for i in range(5)}
+
+
+def test_scenario_3_run_has_no_collision(tmp_path):
+    out, summary = run(tmp_path, 's3', S3, '--seed', '3', '--set', 'robots.count=6',
+                       '--duration', '4')
+    data = read_bag(out / 'bag')
+    radius = 0.13
+    assert summary['collisions'] == 0
+    assert min(pairwise_min_distance(s[:, :2]) for s in data.states) > 2 * radius
+    ref = simulate(load_scenario(out / 'scenario.yaml'), ticks=len(data.t) - 1,
+                   metrics_every=20)
+    assert np.abs(data.states[-1, :, :2] - ref.states[-1, :, :2]).max() < 1e-6
+
+
+def test_realtime_mode_runs_and_converges(tmp_path):
+    out, summary = run(tmp_path, 'rt', S1, '--seed', '3', '--set', 'robots.count=4',
+                       '--duration', '6', '--mode', 'realtime')
+    assert summary['mode'] == 'realtime'
+    assert summary['mse_final'] < summary['mse_initial'] / 100
+    assert 0.5 < summary['real_time_factor'] < 1.5
+
+
+@pytest.mark.parametrize('override, field', [
+    ('robots.count=0', 'robots.count'),
+    ('controller.k_v=-3', 'k_v'),
+    ('controller.repulsion_radius=0.2', 'repulsion_radius'),
+    ('density.components=[]', 'density.components'),
+    ('density.components[0]=1', 'density'),
+    ('robot.radius=-0.1', 'robot.radius'),
+    ('simulator.mode=fast', 'simulator.mode'),
+    ('colour=blue', 'colour'),
+    ('domain.vertices=[[0,0],[2,2],[2,0],[0,2]]', 'domain.vertices'),
+    ('robots.positions=[[1,1],[1.05,1]]', 'robots.positions'),
+    ('duration=nan', 'duration'),
+])
+def test_bad_scenarios_exit_2_naming_the_field(tmp_path, override, field):
+    out = tmp_path / 'never'
+    res = coverage(['run', S3, '--out', str(out), '--set', override], private_domain(),
+                   timeout=60)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert field in res.stderr
+    assert not out.exists()
