@@ -89,6 +89,7 @@ class AgentCore:
             if math.hypot(s.x - own.x, s.y - own.y) > cfg.comm_range:
                 continue
             out.append(s)
+        out.sort(key=lambda s: s.robot_id)
         return out
 
     def step(self, own: RobotState, others: Sequence[RobotState],

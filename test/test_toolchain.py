@@ -16,7 +16,7 @@ from rclpy.context import Context
 
 from ros_helpers import PYTHON, ROOT, executable, private_domain, ros_env, stop, wait_for_line
 
-PUBLISHER = r'''
+PUBLISHER = r"""
 import sys, time, rclpy
 from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
 from geometry_msgs.msg import Point32
@@ -34,7 +34,7 @@ while time.monotonic() < deadline:
     s.cell.points = [Point32(x=0.0, y=0.0), Point32(x=1.0, y=0.0), Point32(x=0.0, y=1.0)]
     pubs['status'].publish(s)
     rclpy.spin_once(node, timeout_sec=0.05)
-'''
+"""
 
 
 def test_two_processes_exchange_every_custom_message(monkeypatch):
@@ -47,7 +47,8 @@ def test_two_processes_exchange_every_custom_message(monkeypatch):
     try:
         node = rclpy.create_node('listener', context=ctx)
         got: dict[str, object] = {}
-        node.create_subscription(WheelTorques, 'test/torques', lambda m: got.setdefault('t', m), 10)
+        node.create_subscription(WheelTorques, 'test/torques',
+                                 lambda m: got.setdefault('t', m), 10)
         node.create_subscription(AgentState, 'test/state', lambda m: got.setdefault('a', m), 10)
         node.create_subscription(CoverageStatus, 'test/status',
                                  lambda m: got.setdefault('s', m), 10)
