@@ -125,7 +125,8 @@ def test_package_xml_parses_and_lists_every_runtime_dependency():
               'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib',
               'rosbags': 'python3-rosbags-pip', 'ament_index_python': 'ament_index_python'}
     stdlib = {'__future__', 'argparse', 'collections', 'copy', 'dataclasses', 'itertools',
-              'json', 'math', 'os', 'pathlib', 'signal', 'subprocess', 'sys', 'time', 'typing'}
+              'json', 'math', 'os', 'pathlib', 'signal', 'statistics', 'subprocess', 'sys',
+              'time', 'typing'}
     local = {'coverage_agents', 'coverage_sim'}
     used = _imports(ROOT / 'coverage_agents') | _imports(ROOT / 'coverage_sim')
     missing = [rosdep.get(name, name) for name in sorted(used - stdlib - local)
