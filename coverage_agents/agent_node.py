@@ -15,12 +15,10 @@ import math
 import sys
 import time
 
-import rclpy
 from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
 from geometry_msgs.msg import Point, Point32
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from coverage_agents.agent_core import AgentCore, RobotState, StepResult
@@ -35,6 +33,7 @@ from coverage_agents.ros_common import (
     from_time,
     quaternion_to_yaw,
     robot_name,
+    run_node,
     tick_of,
     to_time,
 )
@@ -225,25 +224,7 @@ class CoverageAgent(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ``agent --ros-args -p robot_id:=0 --params-file ...``."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = CoverageAgent()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f'agent: invalid parameter: {exc}', file=sys.stderr)
-        code = 2
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
-
+    return run_node(CoverageAgent, 'agent', args)
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -69,3 +69,38 @@ def declare(node: Node, name: str, default: Any, description: str,
     value = node.declare_parameter(name, default, descriptor).value
     return list(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') \
         else value
+
+
+def run_node(factory: Any, label: str, args: list[str] | None = None,
+             on_exit: Any = None) -> int:
+    """The Jazzy main() of every node: init, spin, shut down; returns the exit code.
+
+    Invalid parameters (ValueError from ``factory``) give 2 with a message naming them; a
+    node may end the process by raising SystemExit(code); ``on_exit(node)`` runs before the
+    node is destroyed (the recorder closes its bag there).
+    """
+    import sys
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f'{label}: invalid parameter: {exc}', file=sys.stderr)
+        code = 2
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    finally:
+        if node is not None:
+            if on_exit is not None:
+                on_exit(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -14,13 +14,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from ament_index_python.packages import get_package_share_directory
 from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -42,6 +40,7 @@ from coverage_agents.ros_common import (
     STATUS_TOPIC,
     declare,
     robot_name,
+    run_node,
 )
 
 PARAMETERS = {
@@ -138,24 +137,7 @@ class Recorder(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ``recorder --ros-args -p output:=DIR -p robot_count:=N``."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = Recorder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f'recorder: invalid parameter: {exc}', file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
-
+    return run_node(Recorder, 'recorder', args, on_exit=Recorder.close)
 
 if __name__ == '__main__':
     sys.exit(main())

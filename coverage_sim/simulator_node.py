@@ -21,11 +21,9 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from coverage_msgs.msg import WheelTorques
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -42,6 +40,7 @@ from coverage_agents.ros_common import (
     declare,
     from_time,
     robot_name,
+    run_node,
     tick_of,
     to_time,
     yaw_to_quaternion,
@@ -280,25 +279,7 @@ class Simulator(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ``simulator --ros-args --params-file ...``."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = Simulator()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f'simulator: invalid parameter: {exc}', file=sys.stderr)
-        code = 2
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
-
+    return run_node(Simulator, 'simulator', args)
 
 if __name__ == '__main__':
     sys.exit(main())
