@@ -69,7 +69,6 @@ class CoverageAgent(Node):
         self.last_odom_stamp = -math.inf
         self.last_odom_wall: float | None = None
         self.rejected = 0
-        self.duplicates = 0
         self.last_published: tuple[float, float, float] | None = None
         self.exit_code = 0
         self.torque_pub = self.create_publisher(WheelTorques, 'wheel_torques', RELIABLE)
@@ -142,7 +141,6 @@ class CoverageAgent(Node):
             return self.reject(f'agent state of robot {msg.robot_id} with implausible values')
         if msg.robot_id == self.robot_id:
             if (stamp, msg.x, msg.y) != self.last_published:
-                self.duplicates += 1
                 self.reject(f"a state from another robot claiming this robot's id "
                             f'{self.robot_id} (duplicate robot id)')
             return None

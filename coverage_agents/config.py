@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 from coverage_agents.density import Density, density_from_config
@@ -246,7 +246,3 @@ def agent_config(params: Mapping[str, Any]) -> AgentConfig:
         control_rate=_positive(p, 'control_rate'), staleness=_positive(p, 'staleness'),
         domain=domain, density=density)
 
-
-def config_field_names() -> list[str]:
-    """Names of the fields of AgentConfig (for tests of the table's coverage)."""
-    return [f.name for f in fields(AgentConfig)]

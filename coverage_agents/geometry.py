@@ -1,8 +1,7 @@
 """Planar geometry of coverage: convex domains and Voronoi cells computed by one robot.
 
 Polygons are tuples of (x, y) vertex tuples, counter-clockwise, not closed (the last vertex is
-not repeated). Plain tuples keep the clipping of small polygons fast in pure Python; use
-:func:`as_array` where numpy is wanted.
+not repeated). Plain tuples keep the clipping of small polygons fast in pure Python.
 """
 
 from __future__ import annotations
@@ -11,19 +10,11 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import NDArray
-
 Point = tuple[float, float]
 Polygon = tuple[Point, ...]
 
 #: Distances below this [m] count as coincident robots.
 COINCIDENT_EPS = 1e-12
-
-
-def as_array(polygon: Polygon) -> NDArray[np.float64]:
-    """Return the polygon as a (k, 2) float array (k may be 0)."""
-    return np.asarray(polygon, dtype=float).reshape(-1, 2)
 
 
 def signed_area(polygon: Sequence[Point]) -> float:
