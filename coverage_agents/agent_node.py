@@ -30,13 +30,12 @@ from coverage_agents.ros_common import (
     STATES_QOS,
     STATUS_TOPIC,
     declare,
-    from_time,
-    quaternion_to_yaw,
     robot_name,
     run_node,
-    tick_of,
     to_time,
 )
+from coverage_agents.ros_math import from_stamp as from_time
+from coverage_agents.ros_math import quaternion_to_yaw, tick_of
 
 EXTRA_PARAMETERS = {
     'expected_robots': (0, 'Team size: at tick 0 wait for robots 0..n-1 (0: only those heard).'),

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from coverage_agents.ros_math import split_seconds
 
 AGENT_STATES_TOPIC = '/coverage/agent_states'
 STATUS_TOPIC = '/coverage/status'
@@ -38,28 +39,8 @@ def robot_name(robot_id: int) -> str:
 
 def to_time(seconds: float) -> Time:
     """builtin_interfaces/Time of a time in seconds (>= 0)."""
-    ns = int(round(seconds * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def from_time(stamp: Time) -> float:
-    """Seconds of a builtin_interfaces/Time."""
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-
-
-def tick_of(seconds: float, rate: float) -> int:
-    """Control tick index of a stamp (stamps are k / rate)."""
-    return int(round(seconds * rate))
-
-
-def yaw_to_quaternion(yaw: float) -> tuple[float, float]:
-    """(z, w) of the unit quaternion of a rotation by ``yaw`` about z."""
-    return math.sin(0.5 * yaw), math.cos(0.5 * yaw)
-
-
-def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
-    """Yaw [rad] of a unit quaternion (REP-103, z up)."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    sec, nanosec = split_seconds(seconds)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def declare(node: Node, name: str, default: Any, description: str,

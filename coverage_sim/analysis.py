@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,9 @@ import yaml
 from numpy.typing import NDArray
 from rosbags.rosbag2 import Reader
 
+from coverage_agents.ros_math import from_stamp, quaternion_to_yaw
+from coverage_sim.bagtypes import coverage_typestore
+from coverage_sim.mcap_stream import StreamResult, iter_messages
 from coverage_sim.metrics import ContactCounter, converged_time, coverage_frame, finite_or_none
 from coverage_sim.scenario import Scenario, load_scenario
 
@@ -37,58 +41,97 @@ class RunData:
     states: NDArray[np.float64]
     torques: NDArray[np.float64]
     topic_counts: dict[str, int]
+    warnings: list[str]
 
 
-def _typestore() -> Any:
-    from coverage_sim.recorder_node import coverage_typestore
-    return coverage_typestore()
+def bag_messages(path: Path, topics: set[str] | None = None
+                 ) -> tuple[Iterator[tuple[str, str, bytes]], dict[str, int], list[str]]:
+    """(messages as (topic, type, CDR), message count per topic, warnings) of a bag.
+
+    A complete bag is read through its index (rosbags). A bag whose writer did not finish
+    (no metadata.yaml, no MCAP summary, a file cut mid-record) is read sequentially up to
+    its last complete record, with a warning.
+    """
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as exc:  # noqa: BLE001 - any index problem: fall back to streaming
+        files = sorted(path.glob('*.mcap'))
+        if not files:
+            raise BagError(f'{path}: not a readable rosbag2 directory ({exc})') from None
+        result = StreamResult()
+        counts: dict[str, int] = {}
+        msgs = []
+        for f in files:
+            for topic, msgtype, _, data in iter_messages(f, result):
+                counts[topic] = counts.get(topic, 0) + 1
+                if topics is None or topic in topics:
+                    msgs.append((topic, msgtype, data))
+        warning = (f'{path}: the bag was not closed ({exc}); read {result.messages} messages '
+                   f'sequentially' + (', the file ends mid-record' if result.truncated else ''))
+        return iter(msgs), counts, [warning]
+    counts = {c.topic: c.msgcount for c in reader.connections}
+    conns = [c for c in reader.connections if topics is None or c.topic in topics]
+
+    def gen() -> Iterator[tuple[str, str, bytes]]:
+        try:
+            for conn, _, raw in reader.messages(connections=conns):
+                yield conn.topic, conn.msgtype, raw
+        finally:
+            reader.close()
+    return gen(), counts, []
 
 
 def read_bag(path: str | Path) -> RunData:
-    """Read a rosbag2 directory written by the recorder (or with the same topics)."""
+    """Read a rosbag2 directory written by the recorder (or with the same topics), or a run
+    directory holding one in bag/. Ticks where some robot's odometry is missing (the end of a
+    truncated bag) are left out.
+    """
     path = Path(path)
     if (path / 'bag').is_dir():
         path = path / 'bag'
-    store = _typestore()
-    with Reader(path) as reader:
-        topics = {c.topic: c for c in reader.connections}
-        counts = {c.topic: c.msgcount for c in reader.connections}
-        if SCENARIO_TOPIC not in topics:
-            raise BagError(f'{path}: no {SCENARIO_TOPIC} topic; the bag does not say which '
-                           f'scenario it recorded')
-        scenario_text = None
-        for conn, _, raw in reader.messages(connections=[topics[SCENARIO_TOPIC]]):
-            scenario_text = store.deserialize_cdr(raw, conn.msgtype).data
-        scenario = load_scenario(yaml.safe_load(scenario_text))
-        n = scenario.n_robots
-        missing = [f'/robot_{i}/odom' for i in range(n) if f'/robot_{i}/odom' not in topics]
-        if missing:
-            raise BagError(f'{path}: missing topics {missing}')
-        rate = scenario.control_rate
-        odom: dict[tuple[int, int], tuple[float, ...]] = {}
-        torques: dict[tuple[int, int], tuple[float, float]] = {}
-        wanted = [topics[f'/robot_{i}/odom'] for i in range(n)] + \
-            [topics[t] for t in (f'/robot_{i}/wheel_torques' for i in range(n)) if t in topics]
-        for conn, _, raw in reader.messages(connections=wanted):
-            msg = store.deserialize_cdr(raw, conn.msgtype)
-            i = int(conn.topic.split('/')[1].split('_')[1])
-            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            k = int(round(stamp * rate))
-            if conn.topic.endswith('/odom'):
-                p, q = msg.pose.pose.position, msg.pose.pose.orientation
-                yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y ** 2 + q.z ** 2))
-                odom[(k, i)] = (p.x, p.y, yaw, msg.twist.twist.linear.x, msg.twist.twist.angular.z)
-            else:
-                torques[(k, i)] = (msg.right, msg.left)
+    if not path.is_dir():
+        raise BagError(f'{path}: no such bag directory')
+    store = coverage_typestore()
+    scenario_msgs, counts, warnings = bag_messages(path, {SCENARIO_TOPIC})
+    scenario_text = None
+    for _, msgtype, raw in scenario_msgs:
+        scenario_text = store.deserialize_cdr(raw, msgtype).data
+    if scenario_text is None:
+        raise BagError(f'{path}: no {SCENARIO_TOPIC} message; the bag does not say which '
+                       f'scenario it recorded')
+    scenario = load_scenario(yaml.safe_load(scenario_text))
+    n = scenario.n_robots
+    missing = [f'/robot_{i}/odom' for i in range(n) if f'/robot_{i}/odom' not in counts]
+    if missing:
+        raise BagError(f'{path}: missing topics {missing}')
+    rate = scenario.control_rate
+    odom: dict[tuple[int, int], tuple[float, ...]] = {}
+    torques: dict[tuple[int, int], tuple[float, float]] = {}
+    wanted = {f'/robot_{i}/{kind}' for i in range(n) for kind in ('odom', 'wheel_torques')}
+    messages, _, _ = bag_messages(path, wanted)
+    for topic, msgtype, raw in messages:
+        msg = store.deserialize_cdr(raw, msgtype)
+        i = int(topic.split('/')[1].split('_')[1])
+        k = int(round(from_stamp(msg.header.stamp) * rate))
+        if topic.endswith('/odom'):
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            odom[(k, i)] = (p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w),
+                            msg.twist.twist.linear.x, msg.twist.twist.angular.z)
+        else:
+            torques[(k, i)] = (msg.right, msg.left)
     if not odom:
         raise BagError(f'{path}: no odometry recorded')
     ticks = sorted({k for k, _ in odom})
     complete = [k for k in ticks if all((k, i) in odom for i in range(n))]
+    if len(complete) < len(ticks):
+        warnings.append(f"{path}: {len(ticks) - len(complete)} tick(s) without every robot's "
+                        f'odometry left out')
     states = np.array([[odom[(k, i)] for i in range(n)] for k in complete])
     tq = np.array([[torques.get((k, i), (math.nan, math.nan)) for i in range(n)]
                    for k in complete])
     return RunData(scenario=scenario, t=np.array(complete) / rate, states=states, torques=tq,
-                   topic_counts=counts)
+                   topic_counts=counts, warnings=warnings)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ament_index_python.packages import get_package_share_directory
 from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock as RclClock
@@ -23,7 +22,6 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
@@ -42,23 +40,13 @@ from coverage_agents.ros_common import (
     robot_name,
     run_node,
 )
+from coverage_sim.bagtypes import coverage_typestore
 
 PARAMETERS = {
     'robot_count': (1, 'Number of robots whose topics are recorded.'),
     'output': ('', 'rosbag2 directory to create (must not exist).'),
     'scenario_file': ('', 'Scenario YAML stored in the bag (optional).'),
 }
-
-
-def coverage_typestore() -> Any:
-    """A Jazzy typestore with the coverage_msgs types registered from their .msg files."""
-    store = get_typestore(Stores.ROS2_JAZZY)
-    share = Path(get_package_share_directory('coverage_msgs')) / 'msg'
-    types: dict[str, Any] = {}
-    for path in sorted(share.glob('*.msg')):
-        types.update(get_types_from_msg(path.read_text(), f'coverage_msgs/msg/{path.stem}'))
-    store.register(types)
-    return store
 
 
 def topic_list(n: int) -> list[tuple[str, Any, str, QoSProfile]]:

@@ -1,7 +1,8 @@
 """Reference simulation in one process, no ROS: the oracle the ROS system is checked against.
 
 Every tick k (t_k = k / control_rate) each agent sees its own state and the states of all
-others at t_k (the information timing of the lockstep ROS graph), runs
+others at t_k (the information timing of the lockstep ROS graph; headings as they arrive
+through the odometry quaternion), runs
 :meth:`AgentCore.step`, and the plant integrates the torques over the tick (zero-order hold).
 """
 
@@ -14,6 +15,7 @@ from numpy.typing import NDArray
 
 from coverage_agents.agent_core import AgentCore, RobotState
 from coverage_agents.dynamics import DriveModel
+from coverage_agents.ros_math import observed_yaw
 from coverage_sim.metrics import ContactCounter, coverage_frame
 from coverage_sim.plant import Plant
 from coverage_sim.scenario import Scenario
@@ -74,7 +76,8 @@ def simulate(scenario: Scenario, ticks: int | None = None, metrics_every: int = 
         if k == ticks:
             break
         t = k * dt
-        robots = [RobotState(i, *map(float, s[i]), radius=scenario.radius, stamp=t)
+        robots = [RobotState(i, float(s[i, 0]), float(s[i, 1]), observed_yaw(float(s[i, 2])),
+                             float(s[i, 3]), float(s[i, 4]), radius=scenario.radius, stamp=t)
                   for i in range(n)]
         commands = np.empty((n, 2))
         for i, agent in enumerate(agents):

@@ -38,13 +38,12 @@ from coverage_agents.ros_common import (
     RELIABLE,
     SIM_STATUS_TOPIC,
     declare,
-    from_time,
     robot_name,
     run_node,
-    tick_of,
     to_time,
-    yaw_to_quaternion,
 )
+from coverage_agents.ros_math import from_stamp as from_time
+from coverage_agents.ros_math import tick_of, yaw_to_quaternion
 from coverage_sim.metrics import ContactCounter
 from coverage_sim.plant import Plant
 

@@ -39,7 +39,8 @@ def test_lockstep_run_reproduces_the_reference_simulation(lockstep_runs):
     ref = simulate(load_scenario(out / 'scenario.yaml'), ticks=len(data.t) - 1,
                    metrics_every=20)
     assert len(data.t) == 121
-    assert np.abs(data.states[-1, :, :2] - ref.states[-1, :, :2]).max() < 1e-6
+    # The whole trajectory, not only the end: the graph computes what the oracle computes.
+    assert np.abs(data.states - ref.states).max() < 1e-9
     assert summary['n_robots'] == 5 and summary['mode'] == 'lockstep'
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -124,9 +125,7 @@ def test_package_xml_parses_and_lists_every_runtime_dependency():
     rosdep = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'shapely': 'python3-shapely',
               'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib',
               'rosbags': 'python3-rosbags-pip', 'ament_index_python': 'ament_index_python'}
-    stdlib = {'__future__', 'argparse', 'collections', 'copy', 'dataclasses', 'itertools',
-              'json', 'math', 'os', 'pathlib', 'signal', 'statistics', 'subprocess', 'sys',
-              'time', 'typing'}
+    stdlib = set(sys.stdlib_module_names) | {'__future__'}
     local = {'coverage_agents', 'coverage_sim'}
     used = _imports(ROOT / 'coverage_agents') | _imports(ROOT / 'coverage_sim')
     missing = [rosdep.get(name, name) for name in sorted(used - stdlib - local)
