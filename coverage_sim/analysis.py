@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -147,13 +148,22 @@ class Metrics:
     max_error_final: float
 
 
-def compute_metrics(data: RunData) -> Metrics:
-    """H, MSE, minimum distance and collisions at every recorded tick."""
+def compute_metrics(data: RunData, progress: bool = False) -> Metrics:
+    """H, MSE, minimum distance and collisions at every recorded tick (``progress``: a
+    progress bar on stderr for long bags).
+    """
     sc = data.scenario
+    total = len(data.states)
+    step = max(1, total // 20)
     counter = ContactCounter(np.full(sc.n_robots, sc.radius), sc.domain)
     hs, mses, dmins, colls = [], [], [], []
     frame = None
-    for s in data.states:
+    for k, s in enumerate(data.states):
+        if progress and total > 200 and (k % step == 0 or k == total - 1):
+            done = (k + 1) / total
+            sys.stderr.write(f'\r[coverage analyze] [{"#" * int(30 * done):<30}] '
+                             f'{k + 1}/{total} ticks')
+            sys.stderr.flush()
         frame = coverage_frame(s[:, :2], sc.domain, sc.density)
         counter.update(s[:, :2])
         hs.append(frame.H)
@@ -161,6 +171,8 @@ def compute_metrics(data: RunData) -> Metrics:
         dmins.append(frame.min_distance)
         colls.append(counter.collisions)
     assert frame is not None
+    if progress and total > 200:
+        sys.stderr.write('\n')
     return Metrics(t=data.t, H=np.array(hs), mse=np.array(mses), min_distance=np.array(dmins),
                    collisions=np.array(colls), boundary_exits=counter.boundary_exits,
                    max_error_final=float(frame.errors.max()))
@@ -200,14 +212,22 @@ def write_metrics_csv(metrics: Metrics, path: Path) -> None:
                comments='', fmt=['%.6f', '%.12e', '%.12e', '%.9f', '%d'])
 
 
-def analyze(path: str | Path, out: str | Path | None = None) -> dict[str, Any]:
-    """Analyse a run directory or bag; write summary.json and metrics.csv into ``out``."""
+def analyze(path: str | Path, out: str | Path | None = None, figures: bool = False,
+            progress: bool = False) -> dict[str, Any]:
+    """Analyse a run directory or bag; write summary.json, metrics.csv and (``figures``)
+    figures/*.png into ``out``. Warnings (a truncated bag) go to stderr and into the summary.
+    """
     data = read_bag(path)
-    metrics = compute_metrics(data)
-    result = summary(data, metrics)
+    for warning in data.warnings:
+        print(f'[coverage analyze] warning: {warning}', file=sys.stderr)
+    metrics = compute_metrics(data, progress=progress)
+    result = summary(data, metrics, warnings=data.warnings)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         write_metrics_csv(metrics, out / 'metrics.csv')
         (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
+        if figures:
+            from coverage_sim.figures import write_figures
+            write_figures(data, metrics, out / 'figures')
     return result

@@ -26,8 +26,21 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument('--no-progress', action='store_true', help='no progress line')
     ana = sub.add_parser('analyze', help='metrics of a recorded run (a run dir or a bag)')
     ana.add_argument('path')
-    ana.add_argument('--out', help='where to write summary.json and metrics.csv '
+    ana.add_argument('--out', help='where to write summary.json, metrics.csv and figures/ '
                                    '(default: the run directory)')
+    ana.add_argument('--no-figures', action='store_true', help='skip the figures')
+    rep = sub.add_parser('reproduce', help="the paper's six cases: figures, table, claims")
+    rep.add_argument('--out', required=True, help='report directory')
+    rep.add_argument('--seeds', type=int, default=1, help='seeds 1..K per case')
+    rep.add_argument('--engine', choices=['ros', 'reference'], default='ros',
+                     help='ros: the ROS 2 graph in lockstep (default); reference: the '
+                          'one-process reference simulation (same trajectories, faster)')
+    rep.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                     help='override a field in every case, e.g. --set duration=10')
+    rep.add_argument('--case', action='append', choices=[
+        's1_gaussian', 's1_bimodal', 's2_gaussian', 's2_bimodal', 's3_gaussian',
+        's3_bimodal'], help='only these cases (default: all six)')
+    rep.add_argument('--readme', help='also rewrite the generated section of this README')
     sim = sub.add_parser('simulate', help='the reference simulation, one process, no ROS')
     sim.add_argument('scenario')
     sim.add_argument('--seed', type=int)
@@ -61,11 +74,26 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(args.path)
         out = Path(args.out) if args.out else (path if (path / 'bag').is_dir() else path.parent)
         try:
-            result = analyze(path, out)
+            result = analyze(path, out, figures=not args.no_figures, progress=True)
         except (BagError, ScenarioError, FileNotFoundError) as exc:
             print(f'coverage: {exc}', file=sys.stderr)
             return 2
         print(json.dumps(result, indent=2))
+        return 0
+    if args.command == 'reproduce':
+        from coverage_sim.reproduce import CASES, reproduce
+        if args.seeds < 1:
+            print('coverage: --seeds must be >= 1', file=sys.stderr)
+            return 2
+        try:
+            for case in args.case or CASES:  # validate every case before running any
+                load_scenario(Path(__file__).resolve().parents[1] / 'config' / 'scenarios' /
+                              f'{case}.yaml', args.set)
+        except ScenarioError as exc:
+            print(f'coverage: invalid scenario: {exc}', file=sys.stderr)
+            return 2
+        reproduce(Path(args.out), args.seeds, args.engine, args.set,
+                  tuple(args.case or CASES), readme=Path(args.readme) if args.readme else None)
         return 0
     if args.command == 'simulate':
         from coverage_sim.reference import simulate

@@ -1,0 +1,271 @@
+"""``coverage reproduce``: the paper's six cases, their figures, one table and the claims.
+
+Each case (config/scenarios/s{1,2,3}_{gaussian,bimodal}.yaml) is run for seeds 1..K, by default
+as the ROS 2 graph in lockstep (``coverage run``), or with ``--engine reference`` by the
+one-process reference simulation, which the lockstep graph reproduces to round-off (tests).
+Every metric comes from :mod:`coverage_sim.analysis`, the code ``coverage analyze`` uses.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coverage_sim.analysis import (
+    Metrics,
+    RunData,
+    compute_metrics,
+    read_bag,
+    summary,
+    write_metrics_csv,
+)
+from coverage_sim.scenario import Scenario, load_scenario
+
+CASES = ('s1_gaussian', 's1_bimodal', 's2_gaussian', 's2_bimodal', 's3_gaussian', 's3_bimodal')
+README_BEGIN = '<!-- reproduce:begin -->'
+README_END = '<!-- reproduce:end -->'
+
+
+def reference_run(scenario: Scenario) -> RunData:
+    """The reference simulation's trajectories, as RunData."""
+    from coverage_sim.reference import simulate
+    res = simulate(scenario, metrics_every=10 ** 9)   # metrics come from compute_metrics
+    n = scenario.n_robots
+    torques = np.concatenate([res.torques, np.full((1, n, 2), math.nan)])
+    return RunData(scenario=scenario, t=res.t, states=res.states, torques=torques,
+                   topic_counts={}, warnings=[])
+
+
+@dataclass
+class CaseResult:
+    """Summaries of one case over its seeds, and the per-case quantities of the claims."""
+
+    name: str
+    summaries: list[dict[str, Any]]
+    delta: float
+    radius: float
+    avoidance: bool
+    h_increases: list[int]      # ticks where H rose, per seed
+    worst_final_error: list[float]
+
+
+def _delta(scenario: Scenario) -> float:
+    cfg = scenario.agent(0)
+    return scenario.radius + cfg.repulsion_radius / 2.0
+
+
+def run_case(name: str, scenarios_dir: Path, out: Path, seeds: int, engine: str,
+             overrides: list[str]) -> CaseResult:
+    """Run one case for seeds 1..``seeds``; figures of seed 1 in out/<case>/figures."""
+    from coverage_sim.figures import write_figures
+    sums, h_inc, worst = [], [], []
+    scenario = None
+    for seed in range(1, seeds + 1):
+        scenario = load_scenario(scenarios_dir / f'{name}.yaml', overrides, seed=seed)
+        run_dir = out / name / f'seed_{seed}'
+        if engine == 'ros':
+            from coverage_sim.runner import execute
+            if run_dir.exists():
+                shutil.rmtree(run_dir)
+            code = execute(scenario, run_dir, 'lockstep', progress=False)
+            if code != 0:
+                raise RuntimeError(f'{name} seed {seed}: coverage run failed ({code}); '
+                                   f'see {run_dir}/logs')
+            data = read_bag(run_dir / 'bag')
+        else:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            data = reference_run(scenario)
+        metrics: Metrics = compute_metrics(data)
+        result = summary(data, metrics, engine=engine)
+        write_metrics_csv(metrics, run_dir / 'metrics.csv')
+        (run_dir / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
+        if seed == 1:
+            write_figures(data, metrics, out / name / 'figures')
+        sums.append(result)
+        h_inc.append(int(np.sum(np.diff(metrics.H) > 1e-12 * abs(metrics.H[0]))))
+        worst.append(metrics.max_error_final)
+    assert scenario is not None
+    return CaseResult(name=name, summaries=sums, delta=_delta(scenario),
+                      radius=scenario.radius, avoidance=scenario.agent(0).avoidance,
+                      h_increases=h_inc, worst_final_error=worst)
+
+
+def _stat(values: list[float], fmt: str) -> str:
+    vals = [v for v in values if v is not None and math.isfinite(v)]
+    if not vals:
+        return 'never'
+    if len(vals) == 1:
+        return format(vals[0], fmt)
+    return f'{format(statistics.fmean(vals), fmt)} ± {format(statistics.stdev(vals), fmt)}'
+
+
+def table(results: list[CaseResult]) -> str:
+    """The reproduction table in markdown."""
+    rows = ['| case | final MSE [m²] | H_final / H_initial | convergence time [s] '
+            '(MSE < 1e-4) | min pair distance [m] (2r) | collisions | max final error [m] '
+            '(δ = r + R_r/2) |',
+            '|---|---|---|---|---|---|---|']
+    for r in results:
+        s = r.summaries
+        conv = [x['converged_time_s'] for x in s]
+        conv_txt = _stat([c for c in conv if c is not None], '.2f')
+        if any(c is None for c in conv):
+            conv_txt += f' ({sum(c is None for c in conv)}/{len(conv)} never)'
+        rows.append(
+            f'| {r.name} | {_stat([x["mse_final"] for x in s], ".2e")} '
+            f'| {_stat([x["H_final"] / x["H_initial"] for x in s], ".3f")} '
+            f'| {conv_txt} '
+            f'| {_stat([x["min_pair_distance_m"] for x in s], ".3f")} ({2 * r.radius:.2f}) '
+            f'| {_stat([float(x["collisions"]) for x in s], ".1f")} '
+            f'(total {sum(x["collisions"] for x in s)}) '
+            f'| {_stat(r.worst_final_error, ".3f")} ({r.delta:.3f}) |')
+    return '\n'.join(rows)
+
+
+def claims(results: list[CaseResult]) -> str:
+    """Each of the paper's Sect. 5 claims, checked on the data, in words."""
+    by = {r.name: r for r in results}
+    lines = []
+
+    def seeds(r: CaseResult) -> int:
+        return len(r.summaries)
+
+    for ex in ('gaussian', 'bimodal'):
+        r = by.get(f's1_{ex}')
+        if r:
+            mses = [x['mse_final'] for x in r.summaries]
+            coll = sum(x['collisions'] for x in r.summaries)
+            lines.append(
+                f'- **S1 {ex}** (r = 0.08, no avoidance): MSE falls to {min(mses):.1e}..'
+                f'{max(mses):.1e} m² over {seeds(r)} seed(s) (the floor reached in the run '
+                f'time). The paper says no collision occurs: we count {coll} contact event(s) '
+                f'in total' + (' — **disagrees with the paper**: with random starts some '
+                               'robots pass within 2r on their way (no avoidance acts), so '
+                               'the claim depends on the initial positions.' if coll else
+                               ' — agrees.'))
+    for ex in ('gaussian', 'bimodal'):
+        r = by.get(f's2_{ex}')
+        if r:
+            coll = [x['collisions'] for x in r.summaries]
+            verdict = ('agrees with the paper (collisions happen)' if sum(coll) else
+                       '**disagrees with the paper**: no collision in these runs')
+            lines.append(f'- **S2 {ex}** (r = 0.13, no avoidance): {sum(coll)} contact events '
+                         f'over {seeds(r)} seed(s) (per seed {min(coll)}..{max(coll)}): '
+                         f'{verdict}.')
+    for ex in ('gaussian', 'bimodal'):
+        r = by.get(f's3_{ex}')
+        if r:
+            coll = sum(x['collisions'] for x in r.summaries)
+            dmin = min(x['min_pair_distance_m'] for x in r.summaries)
+            mses = [x['mse_final'] for x in r.summaries]
+            below = all(e < r.delta for e in r.worst_final_error)
+            exits = sum(x['boundary_exits'] for x in r.summaries)
+            lines.append(
+                f'- **S3 {ex}** (r = 0.13, avoidance): {coll} collision(s) over {seeds(r)} '
+                f'seed(s), smallest distance {dmin:.4f} m = {dmin / (2 * r.radius):.3f} × 2r; '
+                f'MSE settles at {min(mses):.2e}..{max(mses):.2e} m² (non-zero, as the paper '
+                f"says); every robot's final error below δ = {r.delta:.3f} m: "
+                f'{"yes" if below else "**no**"} (worst {max(r.worst_final_error):.3f} m). '
+                f'Not in the paper: the repulsion pushes robots across the boundary '
+                f'({exits} boundary exit(s)); the paper does not treat the boundary.')
+    inc = {r.name: sum(r.h_increases) for r in results if not r.avoidance}
+    lines.append(
+        '- **H(t) non-increasing without avoidance** (Theorem 1, sign-corrected law): ticks '
+        'where H rose: ' + ', '.join(f'{k} {v}' for k, v in inc.items()) +
+        '. Theorem 1 assumes perfect velocity tracking; with the dynamics and a sampled loop '
+        'H is not guaranteed monotone, and a rise here would show that (see figures/H.png; '
+        'the kinematic case is checked in test_closed_loop.py).')
+    return '\n'.join(lines)
+
+
+def reproduce(out: Path, seeds: int = 1, engine: str = 'ros',
+              overrides: list[str] | None = None, cases: tuple[str, ...] = CASES,
+              scenarios_dir: Path | None = None, readme: Path | None = None) -> Path:
+    """Run the cases, write out/report.md (and report.html); returns the report path."""
+    scenarios_dir = scenarios_dir or Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
+    out.mkdir(parents=True, exist_ok=True)
+    overrides = list(overrides or [])
+    results = []
+    for name in cases:
+        print(f'[coverage reproduce] {name}: {seeds} seed(s), engine {engine}', flush=True)
+        results.append(run_case(name, scenarios_dir, out, seeds, engine, overrides))
+    command = (f'coverage reproduce --out {out} --seeds {seeds} --engine {engine}' +
+               ''.join(f' --set {o}' for o in overrides))
+    body = ["# Reproduction of the paper's Sect. 5\n",
+            f'Generated by `{command}`; seeds 1..{seeds}; engine `{engine}` '
+            f'({"the ROS 2 graph, lockstep" if engine == "ros" else "reference simulation"}). '
+            f'Values are mean ± standard deviation over the seeds.\n',
+            table(results), "\n## The paper's claims, checked on these runs\n",
+            claims(results), '\n## Figures (seed 1)\n']
+    for r in results:
+        body.append(f'### {r.name}\n\n![{r.name}]({r.name}/figures/panels.png)\n')
+    report = out / 'report.md'
+    report.write_text('\n'.join(body) + '\n')
+    _html(report)
+    if readme is not None:
+        update_readme(readme, out, results, command)
+    print(f'[coverage reproduce] report: {report}', flush=True)
+    return report
+
+
+def _html(report: Path) -> None:
+    """A plain HTML copy of the report (tables and images), no extra dependency."""
+    import html
+    lines = report.read_text().splitlines()
+    out = ['<html><body style="font-family: sans-serif">']
+    in_table = False
+    for line in lines:
+        if line.startswith('|'):
+            cells = [html.escape(c.strip()) for c in line.strip('|').split('|')]
+            if set(''.join(cells)) <= {'-'}:
+                continue
+            if not in_table:
+                out.append('<table border="1" cellspacing="0" cellpadding="3">')
+                in_table = True
+            out.append('<tr>' + ''.join(f'<td>{c}</td>' for c in cells) + '</tr>')
+            continue
+        if in_table:
+            out.append('</table>')
+            in_table = False
+        if line.startswith('!['):
+            src = line[line.index('(') + 1:line.rindex(')')]
+            out.append(f'<img src="{html.escape(src)}" width="700">')
+        elif line.startswith('#'):
+            level = len(line) - len(line.lstrip('#'))
+            out.append(f'<h{level}>{html.escape(line.lstrip("#").strip())}</h{level}>')
+        elif line.strip():
+            out.append(f'<p>{html.escape(line)}</p>')
+    if in_table:
+        out.append('</table>')
+    out.append('</body></html>')
+    report.with_suffix('.html').write_text('\n'.join(out) + '\n')
+
+
+def update_readme(readme: Path, out: Path, results: list[CaseResult], command: str) -> None:
+    """Replace the README's generated section with the S3 bimodal figure and the table."""
+    docs = readme.parent / 'docs'
+    docs.mkdir(exist_ok=True)
+    figure = out / 's3_bimodal' / 'figures' / 'panels.png'
+    if figure.exists():
+        shutil.copyfile(figure, docs / 's3_bimodal_panels.png')
+    section = '\n'.join([
+        README_BEGIN,
+        f'Generated by `{command} --readme README.md` (do not edit by hand).\n',
+        '![Scenario 3, bimodal density: (a) start, (b) density, (c) trajectories and final '
+        'cells, (d) MSE](docs/s3_bimodal_panels.png)\n',
+        table(results), '', claims(results), README_END])
+    text = readme.read_text()
+    if README_BEGIN in text and README_END in text:
+        a = text.index(README_BEGIN)
+        b = text.index(README_END) + len(README_END)
+        text = text[:a] + section + text[b:]
+    else:
+        text = text.rstrip('\n') + '\n\n## Reproduction of the paper\n\n' + section + '\n'
+    readme.write_text(text)
