@@ -11,7 +11,9 @@ simulation sees. ``neighbour_timeout: 0`` (real time) acts at once on whatever h
 
 from __future__ import annotations
 
+import collections
 import math
+import random
 import sys
 import time
 
@@ -42,6 +44,11 @@ EXTRA_PARAMETERS = {
     'neighbour_timeout': (1.0, 'Wall seconds to wait for the neighbours of a tick; 0: no wait.'),
     'odom_timeout': (10.0, 'Wall seconds without odometry after which the agent exits (3).'),
     'max_speed_accepted': (100.0, 'States claiming |v| or |w| above this are rejected.'),
+    'state_drop_probability': (0.0, 'Fault injection: fraction of received neighbour states '
+                                    'dropped at random, in [0, 1).'),
+    'state_delay': (0.0, 'Fault injection: wall seconds a received neighbour state is held '
+                         'before it is used, >= 0.'),
+    'fault_seed': (0, 'Seed of the random drops (combined with robot_id).'),
 }
 
 
@@ -62,12 +69,23 @@ class CoverageAgent(Node):
         self.neighbour_timeout = float(extra['neighbour_timeout'])
         self.odom_timeout = float(extra['odom_timeout'])
         self.max_speed = float(extra['max_speed_accepted'])
+        self.drop_probability = float(extra['state_drop_probability'])
+        self.delay = float(extra['state_delay'])
+        if not 0.0 <= self.drop_probability < 1.0:
+            raise ValueError(f'state_drop_probability must be in [0, 1), got '
+                             f'{self.drop_probability}')
+        if not (math.isfinite(self.delay) and self.delay >= 0.0):
+            raise ValueError(f'state_delay must be >= 0, got {self.delay}')
+        self.rng = random.Random(int(extra['fault_seed']) * 1_000_003 + self.robot_id)
+        self.delayed: collections.deque[tuple[float, RobotState]] = collections.deque()
+        self.dropped_states = 0
         self.neighbours: dict[int, RobotState] = {}
         self.absent: set[int] = set()
         self.pending: tuple[RobotState, int, float] | None = None
         self.last_odom_stamp = -math.inf
         self.last_odom_wall: float | None = None
         self.rejected = 0
+        self.last_warning: dict[str, float] = {}
         self.last_published: tuple[float, float, float] | None = None
         self.exit_code = 0
         self.torque_pub = self.create_publisher(WheelTorques, 'wheel_torques', RELIABLE)
@@ -82,11 +100,13 @@ class CoverageAgent(Node):
             f'rate={self.config.control_rate} Hz, waiting for odometry')
 
     # -- input ------------------------------------------------------------------------------
-    def reject(self, what: str) -> None:
-        """Count and log (throttled) a rejected input message."""
+    def reject(self, what: str, kind: str = 'input') -> None:
+        """Count and log a rejected input message, at most every 2 s per kind of fault."""
         self.rejected += 1
-        self.get_logger().warning(f'rejected {what} (total {self.rejected})',
-                                  throttle_duration_sec=2.0)
+        now = time.monotonic()
+        if now - self.last_warning.get(kind, -math.inf) >= 2.0:
+            self.last_warning[kind] = now
+            self.get_logger().warning(f'rejected {what} (total {self.rejected})')
 
     def on_odom(self, msg: Odometry) -> None:
         """Own odometry: broadcast the state of this tick and start the step."""
@@ -138,28 +158,49 @@ class CoverageAgent(Node):
                                f'{msg.robot_id}')
         if abs(msg.v) > self.max_speed or abs(msg.w) > self.max_speed or msg.radius <= 0:
             return self.reject(f'agent state of robot {msg.robot_id} with implausible values')
+        if self.expected and msg.robot_id > max(self.expected | {self.robot_id}):
+            return self.reject(f'agent state of unknown robot {msg.robot_id} (the team is '
+                               f'0..{max(self.expected | {self.robot_id})})', 'unknown')
         if msg.robot_id == self.robot_id:
             if (stamp, msg.x, msg.y) != self.last_published:
                 self.reject(f"a state from another robot claiming this robot's id "
-                            f'{self.robot_id} (duplicate robot id)')
+                            f'{self.robot_id} (duplicate robot id)', 'duplicate')
             return None
         if stamp > self.last_odom_stamp + 10.0 * self.config.staleness and \
                 self.last_odom_stamp > -math.inf:
             return self.reject(f'agent state of robot {msg.robot_id} from the future '
                                f'({stamp:.3f} s)')
-        known = self.neighbours.get(msg.robot_id)
-        if known is not None and stamp < known.stamp:
-            return self.reject(f'agent state of robot {msg.robot_id} older than the one known')
-        self.neighbours[msg.robot_id] = RobotState(msg.robot_id, msg.x, msg.y, msg.theta,
-                                                   msg.v, msg.w, msg.radius, stamp)
-        if msg.robot_id in self.absent:
-            self.absent.discard(msg.robot_id)
-            self.get_logger().info(f'robot {msg.robot_id} is back')
+        state = RobotState(msg.robot_id, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius,
+                           stamp)
+        if self.drop_probability > 0.0 and self.rng.random() < self.drop_probability:
+            self.dropped_states += 1
+            return None
+        if self.delay > 0.0:
+            self.delayed.append((time.monotonic() + self.delay, state))
+            return None
+        self.accept(state)
+        return None
+
+    def accept(self, state: RobotState) -> None:
+        """Keep a valid neighbour state unless a newer one is known; step if it completes."""
+        known = self.neighbours.get(state.robot_id)
+        if known is not None and state.stamp < known.stamp:
+            return self.reject(f'agent state of robot {state.robot_id} older than the one '
+                               f'known')
+        self.neighbours[state.robot_id] = state
+        if state.robot_id in self.absent:
+            self.absent.discard(state.robot_id)
+            self.get_logger().info(f'robot {state.robot_id} is back')
         self.try_step()
         return None
 
     def on_timer(self) -> None:
-        """Wall-clock housekeeping: neighbour wait deadlines, loss of the simulator."""
+        """Wall-clock housekeeping: delayed states, neighbour wait deadlines, loss of the
+        simulator.
+        """
+        now = time.monotonic()
+        while self.delayed and self.delayed[0][0] <= now:
+            self.accept(self.delayed.popleft()[1])
         self.try_step()
         if self.last_odom_wall is not None and self.odom_timeout > 0 and \
                 time.monotonic() - self.last_odom_wall > self.odom_timeout:

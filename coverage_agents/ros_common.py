@@ -78,6 +78,12 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
         code = 2
     except SystemExit as exc:
         code = int(exc.code or 0)
+    except Exception:  # noqa: BLE001 - rclpy's RCLError is not public; re-raised below
+        # SIGTERM/SIGINT can shut the context down while the executor builds its wait set;
+        # rclpy then raises RCLError instead of ExternalShutdownException. Anything else with
+        # a valid context is a real error.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             if on_exit is not None:

@@ -25,6 +25,7 @@ from coverage_sim.metrics import ContactCounter, converged_time, coverage_frame,
 from coverage_sim.scenario import Scenario, load_scenario
 
 SCENARIO_TOPIC = '/coverage/scenario'
+SIM_STATUS_TOPIC = '/coverage/sim_status'
 
 
 class BagError(ValueError):
@@ -43,6 +44,7 @@ class RunData:
     torques: NDArray[np.float64]
     topic_counts: dict[str, int]
     warnings: list[str]
+    live: NDArray[np.bool_] | None = None   # (T, n): not dropped by the simulator at tick
 
 
 def bag_messages(path: Path, topics: set[str] | None = None
@@ -110,9 +112,14 @@ def read_bag(path: str | Path) -> RunData:
     odom: dict[tuple[int, int], tuple[float, ...]] = {}
     torques: dict[tuple[int, int], tuple[float, float]] = {}
     wanted = {f'/robot_{i}/{kind}' for i in range(n) for kind in ('odom', 'wheel_torques')}
-    messages, _, _ = bag_messages(path, wanted)
+    messages, _, _ = bag_messages(path, wanted | {SIM_STATUS_TOPIC})
+    dropped_at: dict[int, list[int]] = {}
     for topic, msgtype, raw in messages:
         msg = store.deserialize_cdr(raw, msgtype)
+        if topic == SIM_STATUS_TOPIC:
+            status = json.loads(msg.data)
+            dropped_at[int(status['tick'])] = [int(i) for i in status.get('dropped', [])]
+            continue
         i = int(topic.split('/')[1].split('_')[1])
         k = int(round(from_stamp(msg.header.stamp) * rate))
         if topic.endswith('/odom'):
@@ -131,8 +138,11 @@ def read_bag(path: str | Path) -> RunData:
     states = np.array([[odom[(k, i)] for i in range(n)] for k in complete])
     tq = np.array([[torques.get((k, i), (math.nan, math.nan)) for i in range(n)]
                    for k in complete])
+    live = np.ones((len(complete), n), dtype=bool)
+    for row, k in enumerate(complete):
+        live[row, dropped_at.get(k, [])] = False
     return RunData(scenario=scenario, t=np.array(complete) / rate, states=states, torques=tq,
-                   topic_counts=counts, warnings=warnings)
+                   topic_counts=counts, warnings=warnings, live=live)
 
 
 @dataclass(frozen=True)
@@ -158,13 +168,15 @@ def compute_metrics(data: RunData, progress: bool = False) -> Metrics:
     counter = ContactCounter(np.full(sc.n_robots, sc.radius), sc.domain)
     hs, mses, dmins, colls = [], [], [], []
     frame = None
+    live = data.live if data.live is not None else np.ones(data.states.shape[:2], dtype=bool)
     for k, s in enumerate(data.states):
         if progress and total > 200 and (k % step == 0 or k == total - 1):
             done = (k + 1) / total
             sys.stderr.write(f'\r[coverage analyze] [{"#" * int(30 * done):<30}] '
                              f'{k + 1}/{total} ticks')
             sys.stderr.flush()
-        frame = coverage_frame(s[:, :2], sc.domain, sc.density)
+        # Coverage of the robots still in the team; contacts with dropped ones still count.
+        frame = coverage_frame(s[live[k], :2], sc.domain, sc.density)
         counter.update(s[:, :2])
         hs.append(frame.H)
         mses.append(frame.mse)
@@ -197,7 +209,8 @@ def summary(data: RunData, metrics: Metrics, **extra: Any) -> dict[str, Any]:
         'collisions': int(metrics.collisions[-1]),
         'boundary_exits': metrics.boundary_exits,
         'max_error_final_m': metrics.max_error_final,
-        'dropped_robots': [],
+        'dropped_robots': ([] if data.live is None else
+                           [int(i) for i in np.nonzero(~data.live.all(axis=0))[0]]),
         'ticks': int(len(metrics.t)),
     }
     out.update(extra)

@@ -24,6 +24,9 @@ def _parser() -> argparse.ArgumentParser:
                      help='override a scenario field, e.g. --set robots.count=6')
     run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a private one)')
     run.add_argument('--no-progress', action='store_true', help='no progress line')
+    run.add_argument('--fault', action='append', default=[], metavar='ACTION:TARGET@T',
+                     help='inject a fault at sim time T: kill (SIGKILL), term (SIGTERM) or '
+                          'restart robot_<i>, simulator or recorder, e.g. kill:robot_2@3')
     ana = sub.add_parser('analyze', help='metrics of a recorded run (a run dir or a bag)')
     ana.add_argument('path')
     ana.add_argument('--out', help='where to write summary.json, metrics.csv and figures/ '
@@ -41,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
         's1_gaussian', 's1_bimodal', 's2_gaussian', 's2_bimodal', 's3_gaussian',
         's3_bimodal'], help='only these cases (default: all six)')
     rep.add_argument('--readme', help='also rewrite the generated section of this README')
+    rep.add_argument('--reuse', action='store_true',
+                     help='analyse earlier runs of the same scenarios in --out again instead '
+                          'of running them (engine ros)')
     sim = sub.add_parser('simulate', help='the reference simulation, one process, no ROS')
     sim.add_argument('scenario')
     sim.add_argument('--seed', type=int)
@@ -66,9 +72,14 @@ def main(argv: list[str] | None = None) -> int:
         if out.exists() and any(out.iterdir()):
             print(f'coverage: --out {out} exists and is not empty', file=sys.stderr)
             return 2
-        from coverage_sim.runner import execute
+        from coverage_sim.runner import Fault, execute
+        try:
+            faults = [Fault.parse(f, scenario.n_robots) for f in args.fault]
+        except ValueError as exc:
+            print(f'coverage: {exc}', file=sys.stderr)
+            return 2
         return execute(scenario, out, scenario.mode, progress=not args.no_progress,
-                       domain_id=args.domain_id)
+                       domain_id=args.domain_id, faults=faults)
     if args.command == 'analyze':
         from coverage_sim.analysis import BagError, analyze
         path = Path(args.path)
@@ -93,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f'coverage: invalid scenario: {exc}', file=sys.stderr)
             return 2
         reproduce(Path(args.out), args.seeds, args.engine, args.set,
-                  tuple(args.case or CASES), readme=Path(args.readme) if args.readme else None)
+                  tuple(args.case or CASES), readme=Path(args.readme) if args.readme else None,
+                  reuse=args.reuse)
         return 0
     if args.command == 'simulate':
         from coverage_sim.reference import simulate

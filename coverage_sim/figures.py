@@ -73,7 +73,9 @@ def panel_density(ax: Axes, data: RunData) -> None:
 def panel_trajectories(ax: Axes, data: RunData) -> None:
     """(c) Trajectories, final configuration, final cells, centroids and density centres."""
     _domain_axes(ax, data)
-    frame = coverage_frame(data.states[-1, :, :2], data.scenario.domain, data.scenario.density)
+    live = data.live[-1] if data.live is not None else slice(None)
+    frame = coverage_frame(data.states[-1, live, :2], data.scenario.domain,
+                           data.scenario.density)
     for cell in frame.cells:
         if cell:
             ax.add_patch(PolygonPatch(np.asarray(cell), closed=True, fill=False,

@@ -46,6 +46,8 @@ PARAMETERS = {
     'robot_count': (1, 'Number of robots whose topics are recorded.'),
     'output': ('', 'rosbag2 directory to create (must not exist).'),
     'scenario_file': ('', 'Scenario YAML stored in the bag (optional).'),
+    'flush_period': (1.0, 'Wall seconds between flushes to disk: at most this much is lost if '
+                          'the recorder is killed (SIGKILL); 0 flushes only per 1 MiB chunk.'),
 }
 
 
@@ -97,6 +99,9 @@ class Recorder(Node):
             self.create_subscription(msg_type, topic,
                                      lambda data, c=conn: self.on_message(c, data), qos,
                                      raw=True)
+        if float(p['flush_period']) > 0:
+            self.create_timer(float(p['flush_period']), self.flush,
+                              clock=RclClock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'recording to {out}')
 
     def check_ready(self) -> None:
@@ -115,6 +120,18 @@ class Recorder(Node):
         """Write one serialized message, stamped with the reception time."""
         self.writer.write(connection, time.time_ns(), data)
         self.count += 1
+
+    def flush(self) -> None:
+        """Write the pending chunk and flush the file, so a killed recorder loses at most one
+        flush period. rosbags' MCAP writer (pinned in constraints.txt) keeps messages in a
+        1 MiB chunk in memory; closing it early is its own close_chunk().
+        """
+        storage = getattr(self.writer, 'storage', None)
+        chunk = getattr(storage, 'chunk', None)
+        if storage is None or chunk is None or not chunk.msgs:
+            return
+        storage.close_chunk()
+        storage.bio.flush()
 
     def close(self) -> None:
         """Finish the bag (index, statistics, metadata.yaml)."""

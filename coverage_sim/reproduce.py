@@ -26,6 +26,7 @@ from coverage_sim.analysis import (
     summary,
     write_metrics_csv,
 )
+from coverage_sim.metrics import CONVERGED_MSE
 from coverage_sim.scenario import Scenario, load_scenario
 
 CASES = ('s1_gaussian', 's1_bimodal', 's2_gaussian', 's2_bimodal', 's3_gaussian', 's3_bimodal')
@@ -62,15 +63,21 @@ def _delta(scenario: Scenario) -> float:
 
 
 def run_case(name: str, scenarios_dir: Path, out: Path, seeds: int, engine: str,
-             overrides: list[str]) -> CaseResult:
-    """Run one case for seeds 1..``seeds``; figures of seed 1 in out/<case>/figures."""
+             overrides: list[str], reuse: bool = False) -> CaseResult:
+    """Run one case for seeds 1..``seeds``; figures of seed 1 in out/<case>/figures.
+
+    ``reuse`` (engine ros): analyse the bag of an earlier run in the same place instead of
+    running again, when its scenario.yaml is the one this case resolves to.
+    """
     from coverage_sim.figures import write_figures
     sums, h_inc, worst = [], [], []
     scenario = None
     for seed in range(1, seeds + 1):
         scenario = load_scenario(scenarios_dir / f'{name}.yaml', overrides, seed=seed)
         run_dir = out / name / f'seed_{seed}'
-        if engine == 'ros':
+        if engine == 'ros' and reuse and _same_run(run_dir, scenario):
+            data = read_bag(run_dir / 'bag')
+        elif engine == 'ros':
             from coverage_sim.runner import execute
             if run_dir.exists():
                 shutil.rmtree(run_dir)
@@ -95,6 +102,19 @@ def run_case(name: str, scenarios_dir: Path, out: Path, seeds: int, engine: str,
     return CaseResult(name=name, summaries=sums, delta=_delta(scenario),
                       radius=scenario.radius, avoidance=scenario.agent(0).avoidance,
                       h_increases=h_inc, worst_final_error=worst)
+
+
+def _same_run(run_dir: Path, scenario: Scenario) -> bool:
+    """True when run_dir holds a finished run of exactly this resolved scenario."""
+    import yaml
+    try:
+        stored = yaml.safe_load((run_dir / 'scenario.yaml').read_text())
+    except OSError:
+        return False
+    stored.get('simulator', {}).pop('mode', None)
+    wanted = json.loads(json.dumps(scenario.raw))
+    wanted.get('simulator', {}).pop('mode', None)
+    return bool(stored == wanted and (run_dir / 'bag' / 'metadata.yaml').is_file())
 
 
 def _stat(values: list[float], fmt: str) -> str:
@@ -167,14 +187,19 @@ def claims(results: list[CaseResult]) -> str:
             mses = [x['mse_final'] for x in r.summaries]
             below = all(e < r.delta for e in r.worst_final_error)
             exits = sum(x['boundary_exits'] for x in r.summaries)
-            lines.append(
-                f'- **S3 {ex}** (r = 0.13, avoidance): {coll} collision(s) over {seeds(r)} '
-                f'seed(s), smallest distance {dmin:.4f} m = {dmin / (2 * r.radius):.3f} × 2r; '
-                f'MSE settles at {min(mses):.2e}..{max(mses):.2e} m² (non-zero, as the paper '
-                f"says); every robot's final error below δ = {r.delta:.3f} m: "
-                f'{"yes" if below else "**no**"} (worst {max(r.worst_final_error):.3f} m). '
-                f'Not in the paper: the repulsion pushes robots across the boundary '
-                f'({exits} boundary exit(s)); the paper does not treat the boundary.')
+            residual = ('non-zero, as the paper says' if min(mses) > CONVERGED_MSE else
+                        '**below 1e-4 m² in some run, unlike the paper**')
+            text = (f'- **S3 {ex}** (r = 0.13, avoidance): {coll} collision(s) over {seeds(r)} '
+                    f'seed(s) ({"agrees" if coll == 0 else "**disagrees**"}), smallest '
+                    f'distance {dmin:.4f} m = {dmin / (2 * r.radius):.3f} × 2r; MSE settles at '
+                    f"{min(mses):.2e}..{max(mses):.2e} m² ({residual}); every robot's final "
+                    f'error below δ = {r.delta:.3f} m: {"yes" if below else "**no**"} (worst '
+                    f'{max(r.worst_final_error):.3f} m).')
+            if exits:
+                text += (f' Not in the paper: the repulsion pushes robots across the boundary '
+                         f'({exits} boundary exit(s) of a robot centre); the paper does not '
+                         f'treat the boundary.')
+            lines.append(text)
     inc = {r.name: sum(r.h_increases) for r in results if not r.avoidance}
     lines.append(
         '- **H(t) non-increasing without avoidance** (Theorem 1, sign-corrected law): ticks '
@@ -187,7 +212,8 @@ def claims(results: list[CaseResult]) -> str:
 
 def reproduce(out: Path, seeds: int = 1, engine: str = 'ros',
               overrides: list[str] | None = None, cases: tuple[str, ...] = CASES,
-              scenarios_dir: Path | None = None, readme: Path | None = None) -> Path:
+              scenarios_dir: Path | None = None, readme: Path | None = None,
+              reuse: bool = False) -> Path:
     """Run the cases, write out/report.md (and report.html); returns the report path."""
     scenarios_dir = scenarios_dir or Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
     out.mkdir(parents=True, exist_ok=True)
@@ -195,7 +221,7 @@ def reproduce(out: Path, seeds: int = 1, engine: str = 'ros',
     results = []
     for name in cases:
         print(f'[coverage reproduce] {name}: {seeds} seed(s), engine {engine}', flush=True)
-        results.append(run_case(name, scenarios_dir, out, seeds, engine, overrides))
+        results.append(run_case(name, scenarios_dir, out, seeds, engine, overrides, reuse))
     command = (f'coverage reproduce --out {out} --seeds {seeds} --engine {engine}' +
                ''.join(f' --set {o}' for o in overrides))
     body = ["# Reproduction of the paper's Sect. 5\n",

@@ -66,7 +66,8 @@ class Run:
 
     def start(self, name: str, role: str, module: str, ros_args: list[str]) -> Child:
         """Start one node process, its output into logs/<name>.log."""
-        log = open(self.out / 'logs' / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop
+        # Appending: a restarted agent continues its log.
+        log = open(self.out / 'logs' / f'{name}.log', 'ab')  # noqa: SIM115 - closed in stop
         cmd = [sys.executable, '-m', module, '--ros-args', *ros_args]
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
                                 stdin=subprocess.DEVNULL)
@@ -100,7 +101,10 @@ def prepare(scenario: Scenario, out: Path, mode: str) -> dict[str, Path]:
     agent = dict(scenario.agent_parameters)
     agent.update({'use_sim_time': True, 'expected_robots': n,
                   'neighbour_timeout': scenario.barrier_timeout / 2 if mode == 'lockstep'
-                  else 0.0})
+                  else 0.0,
+                  'state_drop_probability': scenario.network['drop_probability'],
+                  'state_delay': scenario.network['delay'],
+                  'fault_seed': int(scenario.network['seed'])})
     for key, value in agent.items():
         if isinstance(value, list):
             agent[key] = [float(v) for v in value]
@@ -123,36 +127,93 @@ def prepare(scenario: Scenario, out: Path, mode: str) -> dict[str, Path]:
     return paths
 
 
+@dataclass(frozen=True)
+class Fault:
+    """A fault to inject: ``kill`` (SIGKILL), ``term`` (SIGTERM) or ``restart`` a process
+    (``robot_<i>``, ``simulator`` or ``recorder``; restart: agents only) at sim time ``t``.
+    """
+
+    action: str
+    target: str
+    t: float
+
+    @staticmethod
+    def parse(text: str, n: int) -> Fault:
+        """Parse ``ACTION:TARGET@T``, e.g. ``kill:robot_2@3.0``; ValueError names the part."""
+        try:
+            action, rest = text.split(':', 1)
+            target, when = rest.split('@', 1)
+            t = float(when)
+        except ValueError:
+            raise ValueError(f'--fault {text!r} must look like kill:robot_2@3.0') from None
+        if action not in ('kill', 'term', 'restart'):
+            raise ValueError(f'--fault {text!r}: action must be kill, term or restart')
+        agents = {f'robot_{i}' for i in range(n)}
+        if target not in agents | {'simulator', 'recorder'}:
+            raise ValueError(f'--fault {text!r}: target must be robot_0..robot_{n - 1}, '
+                             f'simulator or recorder')
+        if action == 'restart' and target not in agents:
+            raise ValueError(f'--fault {text!r}: only agents can be restarted')
+        if not t >= 0:
+            raise ValueError(f'--fault {text!r}: the time must be >= 0')
+        return Fault(action, target, t)
+
+
 def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
-            domain_id: int | None = None) -> int:
-    """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C)."""
+            domain_id: int | None = None, faults: list[Fault] | None = None) -> int:
+    """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C).
+
+    ``faults`` are injected when the simulator's clock passes their time (see :class:`Fault`).
+    """
     from coverage_sim.analysis import analyze
 
     paths = prepare(scenario, out, mode)
     env = run_environment(domain_id)
     run = Run(scenario, out, env)
     n = scenario.n_robots
+    pending = sorted(faults or [], key=lambda f: f.t)
     wall0 = time.monotonic()
     code = 0
     dropped: list[int] = []
+    restarted: list[int] = []
     print(f'[coverage] {scenario.name}: {n} robots, {mode}, {scenario.duration} s sim time, '
           f'ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, output {out}', flush=True)
+
+    def start_agent(i: int) -> Child:
+        return run.start(f'robot_{i}', 'agent', AGENT_MODULE, [
+            '-r', f'__ns:=/robot_{i}', '--params-file', str(paths['agents']),
+            '-p', f'robot_id:={i}'])
+
+    watcher = None
     try:
+        # The runner's own node first, so it has discovered the graph by the first tick.
+        watcher = ProgressWatcher(env, scenario, show=progress)
         recorder = run.start('recorder', 'recorder', RECORDER_MODULE, [
             '-p', f'output:={out / "bag"}', '-p', f'robot_count:={n}',
             '-p', f'scenario_file:={out / "scenario.yaml"}', '-p', 'use_sim_time:=true'])
         for i in range(n):
-            run.start(f'robot_{i}', 'agent', AGENT_MODULE, [
-                '-r', f'__ns:=/robot_{i}', '--params-file', str(paths['agents']),
-                '-p', f'robot_id:={i}'])
+            start_agent(i)
         simulator = run.start('simulator', 'simulator', SIMULATOR_MODULE,
                               ['--params-file', str(paths['simulator'])])
-        watcher = ProgressWatcher(env, scenario) if progress else None
         while True:
-            if watcher:
-                watcher.poll(0.2)
-            else:
-                time.sleep(0.2)
+            watcher.poll(0.2)
+            sim_t = float(watcher.sim.get('t', -1.0))
+            while pending and sim_t >= pending[0].t:
+                fault = pending.pop(0)
+                live = [c for c in run.children
+                        if c.name == fault.target and c.process.poll() is None]
+                print(f'\n[coverage] fault at t={sim_t:.2f} s: {fault.action} {fault.target}',
+                      file=sys.stderr)
+                if fault.action == 'restart':
+                    if live:
+                        print(f'[coverage] {fault.target} is running; not restarted',
+                              file=sys.stderr)
+                    else:
+                        start_agent(int(fault.target.split('_')[1]))
+                        restarted.append(int(fault.target.split('_')[1]))
+                for c in live if fault.action != 'restart' else []:
+                    c.process.send_signal(signal.SIGKILL if fault.action == 'kill'
+                                          else signal.SIGTERM)
             sim_rc = simulator.process.poll()
             if recorder.process.poll() is not None:
                 print(f'\n[coverage] ERROR: the recorder exited with code '
@@ -174,29 +235,35 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                           f'{out}/logs/simulator.log', file=sys.stderr)
                     code = 1
                 break
-        if watcher:
-            watcher.close()
     except KeyboardInterrupt:
         print('\n[coverage] interrupted; stopping every process', file=sys.stderr)
         code = 130
     finally:
+        if watcher is not None:
+            watcher.close()
         time.sleep(0.5)  # let the recorder take the last messages
         agents = [c for c in run.children if c.role == 'agent']
         others = [c for c in run.children if c.role == 'simulator']
         run.stop(agents + others)
         run.stop([c for c in run.children if c.role == 'recorder'])
     wall = time.monotonic() - wall0
+    sim_wall = float(watcher.sim.get('wall_s', 0.0)) if watcher is not None else 0.0
     try:
         result = analyze(out / 'bag', out)
     except Exception as exc:  # noqa: BLE001 - report, keep the exit code meaningful
         print(f'[coverage] could not analyse the bag: {exc}', file=sys.stderr)
         return code or 1
-    result.update({'wall_time_s': wall, 'mode': mode,
-                   'real_time_factor': result['sim_time_s'] / wall if wall > 0 else None,
-                   'dropped_robots': sorted(set(dropped) | set(result['dropped_robots']))})
+    # The real-time factor of the simulation itself: sim time over the wall time from tick 0
+    # to the last tick (start-up and shutdown are in wall_time_s).
+    result.update({'wall_time_s': wall, 'mode': mode, 'simulation_wall_time_s': sim_wall,
+                   'real_time_factor': result['sim_time_s'] / sim_wall if sim_wall > 0 else None,
+                   'dropped_robots': sorted(set(dropped) | set(result['dropped_robots'])),
+                   'restarted_robots': sorted(set(restarted)),
+                   'exit_code': code})
     (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
+    rtf = result['real_time_factor']
     print(f'[coverage] done in {wall:.1f} s wall (real-time factor '
-          f'{result["real_time_factor"]:.2f}): MSE {result["mse_initial"]:.3g} -> '
+          f'{rtf if rtf is None else round(rtf, 2)}): MSE {result["mse_initial"]:.3g} -> '
           f'{result["mse_final"]:.3g} m^2, collisions {result["collisions"]}; '
           f'results in {out}', flush=True)
     return code
@@ -207,7 +274,7 @@ class ProgressWatcher:
     collisions (from the simulator's status) for the progress line.
     """
 
-    def __init__(self, env: dict[str, str], scenario: Scenario) -> None:
+    def __init__(self, env: dict[str, str], scenario: Scenario, show: bool = True) -> None:
         os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
         import rclpy
@@ -229,6 +296,7 @@ class ProgressWatcher:
         self.node.create_subscription(String, SIM_STATUS_TOPIC,
                                       lambda m: self.sim.update(json.loads(m.data)), LATCHED)
         self.last_print = 0.0
+        self.show = show
 
     def on_status(self, msg: Any) -> None:
         """Keep each robot's latest position error."""
@@ -239,7 +307,7 @@ class ProgressWatcher:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
-        if time.monotonic() - self.last_print < 0.5 or not self.sim:
+        if not self.show or time.monotonic() - self.last_print < 0.5 or not self.sim:
             return
         self.last_print = time.monotonic()
         t = float(self.sim.get('t', 0.0))
@@ -256,7 +324,7 @@ class ProgressWatcher:
 
     def close(self) -> None:
         """Destroy the node and its context."""
-        if sys.stdout.isatty():
+        if self.show and sys.stdout.isatty():
             print()
         self.executor.shutdown()
         self.node.destroy_node()

@@ -25,6 +25,7 @@ from coverage_agents.config import (
 from coverage_agents.density import Density, density_from_config
 from coverage_agents.dynamics import DriveModel
 from coverage_agents.geometry import ConvexDomain
+from coverage_agents.integration import cell_moments
 
 
 class ScenarioError(ValueError):
@@ -32,7 +33,9 @@ class ScenarioError(ValueError):
 
 
 TOP_KEYS = {'name', 'description', 'seed', 'duration', 'control_rate', 'domain', 'density',
-            'robots', 'robot', 'controller', 'simulator'}
+            'robots', 'robot', 'controller', 'simulator', 'network'}
+#: Fault injection on the agents' reception of neighbour states (realtime experiments).
+NETWORK_KEYS = {'drop_probability', 'delay', 'seed'}
 ROBOTS_KEYS = {'count', 'initial_heading', 'positions', 'clearance'}
 ROBOT_KEYS = {'radius', 'mass', 'inertia', 'wheel_radius', 'half_wheelbase', 'friction_v',
               'friction_w'}
@@ -62,6 +65,7 @@ class Scenario:
     substeps: int
     barrier_timeout: float              # [s] wall clock
     realtime_factor: float
+    network: dict[str, float]           # drop_probability, delay [s wall], seed
 
     @property
     def n_robots(self) -> int:
@@ -186,6 +190,11 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     except (ValueError, TypeError) as exc:
         raise ScenarioError(str(exc)) from None
 
+    mass = cell_moments(domain.vertices, (0.0, 0.0), density).mass
+    if not (math.isfinite(mass) and mass > 0.0):
+        raise ScenarioError(f'density has zero mass over the domain (mass {mass}): every cell '
+                            f'would be empty; move the components into domain.vertices')
+
     robot = raw.get('robot', {})
     _check_keys(robot, ROBOT_KEYS, 'robot.')
     defaults = {'radius': 0.08, 'mass': 1.0, 'inertia': 0.5, 'wheel_radius': 0.03,
@@ -220,6 +229,16 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     barrier_timeout = _number(sim.get('barrier_timeout', 2.0), 'simulator.barrier_timeout',
                               positive=True)
     rtf = _number(sim.get('realtime_factor', 1.0), 'simulator.realtime_factor', positive=True)
+
+    net = raw.get('network', {})
+    _check_keys(net, NETWORK_KEYS, 'network.')
+    network = {'drop_probability': _number(net.get('drop_probability', 0.0),
+                                           'network.drop_probability', minimum=0.0),
+               'delay': _number(net.get('delay', 0.0), 'network.delay', minimum=0.0),
+               'seed': _number(net.get('seed', 0), 'network.seed', minimum=0, integer=True)}
+    if network['drop_probability'] >= 1.0:
+        raise ScenarioError(f'network.drop_probability must be < 1, got '
+                            f'{network["drop_probability"]}')
 
     robots = _require(raw, 'robots', '')
     _check_keys(robots, ROBOTS_KEYS, 'robots.')
@@ -260,7 +279,7 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     return Scenario(raw=resolved, name=name, seed=seed, duration=duration, control_rate=rate,
                     domain=domain, density=density, plant=plant, radius=radius,
                     initial_poses=poses, agent_parameters=params, mode=mode, substeps=substeps,
-                    barrier_timeout=barrier_timeout, realtime_factor=rtf)
+                    barrier_timeout=barrier_timeout, realtime_factor=rtf, network=network)
 
 
 def random_safe_positions(domain: ConvexDomain, count: int, radius: float, clearance: float,

@@ -10,7 +10,8 @@ Callbacks only store the latest torques; the plant is integrated tick by tick:
   real robot's driver would; a robot silent for ``barrier_timeout`` is stopped.
 
 Collisions (centre distance < r_i + r_j, robots may overlap) and boundary exits are counted
-and published with the sim time on /coverage/sim_status (std_msgs/String, JSON).
+and published with the sim time on /coverage/sim_status (std_msgs/String, JSON), with the
+wall seconds since tick 0 (``wall_s``, for the real-time factor).
 """
 
 from __future__ import annotations
@@ -186,20 +187,29 @@ class Simulator(Node):
                    self.count_subscribers(f'/{robot_name(i)}/wheel_torques') >= 1 + rec
                    for i in range(self.n))
 
+    def wait_for_start(self) -> bool:
+        """Before tick 0 (both modes): True once everyone is connected and settled (or the
+        startup timeout passed); then publishes tick 0.
+        """
+        if self.started:
+            return True
+        now = time.monotonic()
+        if self.connected_at is None and self.connected():
+            self.connected_at = now
+            self.get_logger().info('every agent is connected')
+        if self.connected_at is not None and now - self.connected_at >= self.settle_time:
+            self.started = True
+        elif now - self.start_wall > self.startup_timeout:
+            self.get_logger().warning('not every agent connected; starting anyway')
+            self.started = True
+        if self.started:
+            self.start_wall = now
+            self.publish_tick()
+        return False
+
     def on_lockstep_timer(self) -> None:
         """Start once connected; drop robots that miss the barrier deadline."""
-        if not self.started:
-            now = time.monotonic()
-            if self.connected_at is None and self.connected():
-                self.connected_at = now
-                self.get_logger().info('every agent is connected')
-            if self.connected_at is not None and now - self.connected_at >= self.settle_time:
-                self.started = True
-            elif now - self.start_wall > self.startup_timeout:
-                self.get_logger().warning('not every agent connected; starting anyway')
-                self.started = True
-            if self.started:
-                self.publish_tick()
+        if not self.wait_for_start():
             return
         if time.monotonic() > self.deadline:
             missing = [i for i in range(self.n) if self.live[i] and i not in self.arrived]
@@ -229,14 +239,12 @@ class Simulator(Node):
     # -- realtime ---------------------------------------------------------------------------
     def on_realtime_timer(self) -> None:
         """One tick on the wall clock with whatever commands are held."""
-        if not self.started:
-            self.started = True
-            self.publish_tick()
+        if not self.wait_for_start():
             return
         now = time.monotonic()
         for i in range(self.n):
             silent = now - self.received.get(i, self.start_wall) > self.barrier_timeout
-            if silent and self.live[i] and self.tick * self.dt > self.barrier_timeout:
+            if silent and self.live[i]:
                 self.get_logger().warning(f'robot {i}: no command for {self.barrier_timeout} '
                                           f's; stopped')
                 self.live[i] = False
@@ -269,7 +277,8 @@ class Simulator(Node):
         self.status_pub.publish(String(data=json.dumps({
             't': t, 'tick': self.tick, 'collisions': self.counter.collisions,
             'boundary_exits': self.counter.boundary_exits, 'dropped': sorted(self.dropped),
-            'rejected': self.rejected})))
+            'rejected': self.rejected,
+            'wall_s': time.monotonic() - self.start_wall})))
         self.deadline = time.monotonic() + self.barrier_timeout
         if self.duration > 0 and t >= self.duration - 1e-9:
             self.get_logger().info(f'reached {self.duration} s sim time: done')

@@ -1,0 +1,123 @@
+"""Analysis of bags: metrics equal the reference's, truncated bags still give results,
+figures and the reproduction report exist, missing topics are named."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from coverage_sim.analysis import BagError, analyze, compute_metrics, read_bag
+from coverage_sim.reference import simulate
+from coverage_sim.reproduce import CASES, README_BEGIN, README_END, reproduce
+from coverage_sim.scenario import load_scenario
+from ros_helpers import ROOT, coverage, executable, private_domain
+
+S1 = ROOT / 'config' / 'scenarios' / 's1_bimodal.yaml'
+PNG = b'\x89PNG\r\n\x1a\n'
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory):
+    out = tmp_path_factory.mktemp('analysis') / 'run'
+    res = coverage(['run', str(S1), '--out', str(out), '--no-progress', '--seed', '2',
+                    '--set', 'robots.count=4', '--duration', '6'], private_domain())
+    assert res.returncode == 0, res.stdout + res.stderr
+    return out
+
+
+@pytest.mark.ros
+def test_metrics_from_the_bag_equal_the_reference_simulation(recorded):
+    data = read_bag(recorded)
+    metrics = compute_metrics(data)
+    ref = simulate(load_scenario(recorded / 'scenario.yaml'), ticks=len(data.t) - 1)
+    assert np.allclose(metrics.H, ref.H, rtol=1e-9, atol=0)
+    assert np.allclose(metrics.mse, ref.mse, rtol=1e-9, atol=1e-15)
+    assert np.allclose(metrics.min_distance, ref.min_distance, rtol=1e-9)
+    assert int(metrics.collisions[-1]) == ref.collisions
+    summary = json.loads((recorded / 'summary.json').read_text())
+    assert summary['H_final'] == pytest.approx(float(ref.H[-1]), rel=1e-9)
+
+
+@pytest.mark.ros
+def test_coverage_analyze_writes_summary_metrics_and_figures(recorded, tmp_path):
+    out = tmp_path / 'ana'
+    res = subprocess.run([str(executable('coverage')), 'analyze', str(recorded), '--out',
+                          str(out)], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    rows = np.loadtxt(out / 'metrics.csv', delimiter=',', skiprows=1)
+    assert rows.shape == (121, 5)
+    assert (out / 'metrics.csv').read_text().startswith('t_s,H,mse_m2,min_distance_m,')
+    for name in ('panels', 'a_initial', 'b_density', 'c_trajectories', 'd_mse', 'H',
+                 'min_distance', 'torques_velocities'):
+        png = (out / 'figures' / f'{name}.png').read_bytes()
+        assert png.startswith(PNG) and len(png) > 10_000, name
+
+
+@pytest.mark.ros
+def test_a_bag_cut_off_mid_file_is_analysed_up_to_its_end(recorded, tmp_path):
+    bag = tmp_path / 'cut'
+    shutil.copytree(recorded / 'bag', bag)
+    (bag / 'metadata.yaml').unlink()
+    mcap = next(bag.glob('*.mcap'))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:int(len(data) * 0.6)])
+    full = read_bag(recorded)
+    cut = read_bag(bag)
+    assert cut.warnings and 'not closed' in cut.warnings[0]
+    # The recorder flushes a chunk every second, so the first 60 % of the file holds whole
+    # chunks with ticks in them, and the cut one is dropped.
+    assert 0 < len(cut.t) < len(full.t)
+    assert np.array_equal(cut.states, full.states[:len(cut.t)])
+    result = analyze(bag, tmp_path / 'cut_out', figures=True)
+    assert result['ticks'] == len(cut.t) and result['warnings']
+    assert (tmp_path / 'cut_out' / 'figures' / 'panels.png').is_file()
+
+
+def test_a_bag_without_odometry_names_the_missing_topics(tmp_path):
+    store = get_typestore(Stores.ROS2_JAZZY)
+    scenario = load_scenario(S1, ['robots.count=2'])
+    bag = tmp_path / 'bag'
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection('/coverage/scenario', 'std_msgs/msg/String',
+                                     typestore=store)
+        msg = store.types['std_msgs/msg/String'](data=yaml.safe_dump(scenario.raw))
+        writer.write(conn, 1, store.serialize_cdr(msg, 'std_msgs/msg/String'))
+    with pytest.raises(BagError, match=r"missing topics \['/robot_0/odom', '/robot_1/odom'\]"):
+        read_bag(bag)
+
+
+def test_reproduce_report_has_every_case_and_its_figures(tmp_path):
+    readme = tmp_path / 'README.md'
+    readme.write_text('# project\n\nintro\n')
+    report = reproduce(tmp_path / 'rep', seeds=2, engine='reference',
+                       overrides=['duration=1', 'robots.count=4'], readme=readme)
+    text = report.read_text()
+    for case in CASES:
+        assert f'| {case} |' in text
+        png = (tmp_path / 'rep' / case / 'figures' / 'panels.png').read_bytes()
+        assert png.startswith(PNG)
+    assert '± ' in text    # two seeds: mean and spread
+    assert (tmp_path / 'rep' / 'report.html').read_text().count('<tr>') == 7
+    body = readme.read_text()
+    assert README_BEGIN in body and README_END in body and '| s3_bimodal |' in body
+    assert (tmp_path / 'docs' / 's3_bimodal_panels.png').is_file()
+    reproduce(tmp_path / 'rep', seeds=1, engine='reference',
+              overrides=['duration=1', 'robots.count=4'], readme=readme)
+    assert readme.read_text().count(README_BEGIN) == 1   # rewritten, not appended
+
+
+def test_the_readme_shows_the_generated_figure_and_table():
+    text = (ROOT / 'README.md').read_text()
+    assert README_BEGIN in text and README_END in text
+    section = text[text.index(README_BEGIN):text.index(README_END)]
+    assert 'coverage reproduce' in section
+    for case in CASES:
+        assert f'| {case} |' in section
+    assert (ROOT / 'docs' / 's3_bimodal_panels.png').read_bytes().startswith(PNG)

@@ -1,0 +1,292 @@
+"""Faults and bad input with real processes: the swarm keeps covering, nothing is lost."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+
+from coverage_agents.ros_common import LATCHED, RELIABLE, STATES_QOS, to_time
+from coverage_sim.analysis import compute_metrics, read_bag
+from ros_helpers import ROOT, coverage, executable, private_domain, ros_env, stop, wait_for_line
+
+pytestmark = pytest.mark.ros
+S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
+
+
+def run(tmp_path, name, *args, expect=0):
+    out = tmp_path / name
+    res = coverage(['run', S1, '--out', str(out), '--no-progress', '--seed', '4',
+                    '--set', 'robots.count=5', *args], private_domain())
+    assert res.returncode == expect, res.stdout + res.stderr
+    return out, res
+
+
+def first_dropped_tick(data, robot):
+    return int(np.nonzero(~data.live[:, robot])[0][0])
+
+
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_a_killed_agent_is_dropped_and_the_rest_converge_without_it(tmp_path, mode):
+    out, res = run(tmp_path, mode, '--duration', '12', '--mode', mode,
+                   '--fault', 'kill:robot_2@2')
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['dropped_robots'] == [2]
+    assert 'robot_2 exited' in res.stderr
+    data = read_bag(out)
+    assert len(data.t) == 241                        # the simulator never deadlocked
+    k = first_dropped_tick(data, 2)
+    assert 2.0 <= data.t[k] <= 5.0                   # dropped within its timeout
+    # The dead robot stays where it stopped.
+    assert np.allclose(data.states[k:, 2, :2], data.states[k, 2, :2], atol=1e-12)
+    assert summary['mse_final'] < 1e-4               # centroidal again, with N - 1 robots
+    metrics = compute_metrics(data)
+    assert metrics.mse[k] > metrics.mse[-1]
+    logs = ' '.join((out / 'logs' / f).read_text() for f in ('robot_0.log', 'robot_1.log'))
+    if mode == 'lockstep':
+        assert 'no state from robot(s) [2]' in logs
+
+
+def test_a_restarted_agent_rejoins_and_the_swarm_converges_with_n(tmp_path):
+    out, res = run(tmp_path, 'restart', '--duration', '14', '--fault', 'kill:robot_2@2',
+                   '--fault', 'restart:robot_2@5')
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['restarted_robots'] == [2]
+    data = read_bag(out)
+    assert data.live[-1].all()                       # back in the barrier
+    assert not data.live[:, 2].all()                 # it was out for a while
+    assert summary['mse_final'] < 1e-4               # over all five again
+    assert 'robot 2 is back' in (out / 'logs' / 'simulator.log').read_text()
+
+
+def test_a_killed_simulator_stops_the_run_and_the_bag_keeps_what_came_before(tmp_path):
+    out, res = run(tmp_path, 'sim', '--duration', '10', '--fault', 'kill:simulator@2',
+                   expect=1)
+    assert 'the simulator exited with code -9' in res.stderr
+    data = read_bag(out)
+    assert 40 <= len(data.t) < 200
+    assert np.all(np.isfinite(data.states))
+
+
+def test_an_agent_without_odometry_exits_3_after_its_timeout(tmp_path):
+    domain = private_domain()
+    log = tmp_path / 'agent.log'
+    with open(log, 'wb') as sink:
+        agent = subprocess.Popen([str(executable('agent')), '--ros-args', '-p', 'robot_id:=0',
+                                  '-r', '__ns:=/robot_0', '-p', 'odom_timeout:=1.5',
+                                  '-p', 'neighbour_timeout:=0.0'],
+                                 stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    try:
+        assert wait_for_line(log, 'waiting for odometry')
+        with Probe(domain) as probe:
+            probe.wait_for_subscriber('/robot_0/odom')
+            for k in range(5):
+                probe.odom(0, k)
+                probe.spin(0.05)
+        code = agent.wait(timeout=15)
+    finally:
+        if agent.poll() is None:
+            stop(agent)
+    assert code == 3
+    assert 'no odometry for 1.5 s' in log.read_text()
+
+
+def test_a_killed_recorder_leaves_a_bag_readable_up_to_its_last_flush(tmp_path):
+    out, res = run(tmp_path, 'rec', '--duration', '8', '--fault', 'kill:recorder@4',
+                   expect=1)
+    assert 'the recorder exited with code -9' in res.stderr
+    assert not (out / 'bag' / 'metadata.yaml').exists()
+    ana = subprocess.run([str(executable('coverage')), 'analyze', str(out), '--no-figures'],
+                         capture_output=True, text=True, timeout=120)
+    assert ana.returncode == 0, ana.stderr
+    assert 'not closed' in ana.stderr
+    summary = json.loads(ana.stdout)
+    # Killed at t = 4 s (tick 80); a flush every wall second bounds what is lost.
+    assert 20 <= summary['ticks'] <= 81
+
+
+def test_sigterm_to_the_recorder_loses_nothing(tmp_path):
+    out, res = run(tmp_path, 'term', '--duration', '6', '--fault', 'term:recorder@3',
+                   expect=1)
+    assert 'the recorder exited with code 0' in res.stderr
+    assert (out / 'bag' / 'metadata.yaml').is_file()
+    data = read_bag(out)
+    counts = data.topic_counts
+    assert all(counts[f'/robot_{i}/odom'] == counts['/clock'] for i in range(5))
+    assert len(data.t) == counts['/clock']
+
+
+def test_twenty_percent_state_loss_in_realtime_still_converges(tmp_path):
+    out, _ = run(tmp_path, 'loss', '--duration', '12', '--mode', 'realtime',
+                 '--set', 'network.drop_probability=0.2', '--set', 'network.seed=1')
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['mse_final'] < 1e-4
+    assert summary['mse_final'] < summary['mse_initial'] / 1000
+
+
+class Probe:
+    """A test node in its own context: publishes to and listens on the graph."""
+
+    def __init__(self, domain: int) -> None:
+        self.domain = domain
+
+    def __enter__(self) -> Probe:
+        import os
+        os.environ['ROS_DOMAIN_ID'] = str(self.domain)
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node('probe', context=self.ctx)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.odom_pub = self.node.create_publisher(Odometry, '/robot_0/odom', RELIABLE)
+        self.state_pub = self.node.create_publisher(AgentState, '/coverage/agent_states',
+                                                    LATCHED)
+        self.torque_pub = self.node.create_publisher(WheelTorques, '/robot_0/wheel_torques',
+                                                     RELIABLE)
+        self.torques: list[WheelTorques] = []
+        self.statuses: list[CoverageStatus] = []
+        self.odoms: list[Odometry] = []
+        self.node.create_subscription(WheelTorques, '/robot_0/wheel_torques',
+                                      self.torques.append, RELIABLE)
+        self.node.create_subscription(CoverageStatus, '/coverage/status', self.statuses.append,
+                                      RELIABLE)
+        self.node.create_subscription(Odometry, '/robot_0/odom', self.odoms.append, RELIABLE)
+        self.node.create_subscription(AgentState, '/coverage/agent_states', lambda m: None,
+                                      STATES_QOS)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+    def spin(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def wait_for(self, predicate, timeout: float = 20.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return False
+
+    def wait_for_subscriber(self, topic: str) -> None:
+        assert self.wait_for(lambda: self.node.count_subscribers(topic) > 0)
+        self.spin(0.5)
+
+    def odom(self, robot: int, tick: int, x: float = 0.5, y: float = 0.5,
+             frame: str = 'world', rate: float = 20.0) -> None:
+        msg = Odometry()
+        msg.header.stamp = to_time(tick / rate)
+        msg.header.frame_id = frame
+        msg.pose.pose.position.x = x
+        msg.pose.pose.position.y = y
+        msg.pose.pose.orientation.w = 1.0
+        self.odom_pub.publish(msg)
+
+    def state(self, robot: int, tick: int, x: float, y: float, name: str | None = None,
+              frame: str = 'world', v: float = 0.0, stamp: float | None = None) -> None:
+        msg = AgentState(robot_id=robot, name=name or f'robot_{robot}', tick=tick, x=x, y=y,
+                         theta=0.0, v=v, w=0.0, radius=0.08)
+        msg.header.stamp = to_time(tick / 20.0 if stamp is None else stamp)
+        msg.header.frame_id = frame
+        self.state_pub.publish(msg)
+
+
+def test_bad_messages_to_an_agent_are_rejected_counted_and_never_reach_a_torque(tmp_path):
+    domain = private_domain()
+    log = tmp_path / 'agent.log'
+    with open(log, 'wb') as sink:
+        agent = subprocess.Popen([str(executable('agent')), '--ros-args', '-p', 'robot_id:=0',
+                                  '-r', '__ns:=/robot_0', '-p', 'neighbour_timeout:=0.0',
+                                  '-p', 'expected_robots:=2'],
+                                 stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    try:
+        assert wait_for_line(log, 'waiting for odometry')
+        with Probe(domain) as probe:
+            probe.wait_for_subscriber('/robot_0/odom')
+            probe.wait_for(lambda: probe.node.count_subscribers('/coverage/agent_states') > 1)
+            probe.spin(0.5)
+            probe.state(1, 1, 1.5, 1.5)                       # a good neighbour
+            bad_states = [
+                dict(robot=1, tick=2, x=math.nan, y=1.0),        # NaN
+                dict(robot=1, tick=2, x=math.inf, y=1.0),        # Inf
+                dict(robot=1, tick=2, x=1.0, y=1.0, frame='map'),  # wrong frame
+                dict(robot=7, tick=2, x=1.0, y=1.0),             # unknown id
+                dict(robot=1, tick=2, x=1.0, y=1.0, name='robot_9'),  # name and id disagree
+                dict(robot=0, tick=1, x=0.2, y=0.2),             # claims this robot's id
+                dict(robot=1, tick=2, x=1.0, y=1.0, v=1e6),      # huge velocity
+                dict(robot=1, tick=2, x=1.0, y=1.0, stamp=1e6),  # far future
+                dict(robot=1, tick=0, x=1.0, y=1.0, stamp=0.0),  # older than known
+            ]
+            good_odoms = 0
+            probe.odom(0, 1)
+            good_odoms += 1
+            probe.spin(0.3)
+            for bad in bad_states:
+                probe.state(**bad)
+                probe.spin(0.05)
+            probe.odom(0, 2, x=math.nan)                        # NaN odometry
+            probe.odom(0, 3, frame='odom')                      # wrong frame
+            probe.odom(0, 1)                                    # from the past
+            probe.spin(0.2)
+            for k in (4, 5, 6):
+                probe.odom(0, k)
+                good_odoms += 1
+                probe.spin(0.1)
+            assert probe.wait_for(lambda: len(probe.torques) >= good_odoms)
+            probe.spin(0.5)
+            assert len(probe.torques) == good_odoms
+            assert all(math.isfinite(t.right) and math.isfinite(t.left) for t in probe.torques)
+            last = probe.statuses[-1]
+            assert last.rejected_messages >= len(bad_states) + 3
+            assert last.neighbour_count == 1                   # only the good neighbour
+            assert math.isfinite(last.centroid.x) and last.cell_mass > 0
+    finally:
+        code = stop(agent)
+    assert code == 0
+    text = log.read_text()
+    assert 'duplicate robot id' in text and 'unknown robot 7' in text
+
+
+def test_bad_torques_never_reach_the_plant_or_the_odometry(tmp_path):
+    domain = private_domain()
+    log = tmp_path / 'sim.log'
+    with open(log, 'wb') as sink:
+        sim = subprocess.Popen([str(executable('simulator')), '--ros-args',
+                                '-p', 'robot_count:=1',
+                                '-p', 'barrier_timeout:=30.0', '-p', 'settle_time:=0.0'],
+                               stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    try:
+        with Probe(domain) as probe:
+            assert probe.wait_for(lambda: len(probe.odoms) >= 1)     # tick 0
+            for right, left in ((math.nan, 0.0), (0.0, math.inf), (1e9, 0.0)):
+                msg = WheelTorques(right=right, left=left)
+                msg.header.stamp = to_time(0.0)
+                probe.torque_pub.publish(msg)
+                probe.spin(0.1)
+            assert len(probe.odoms) == 1                             # nothing integrated
+            good = WheelTorques(right=0.01, left=0.01)
+            good.header.stamp = to_time(0.0)
+            probe.torque_pub.publish(good)
+            assert probe.wait_for(lambda: len(probe.odoms) >= 2)
+            for o in probe.odoms:
+                p = o.pose.pose.position
+                assert math.isfinite(p.x) and math.isfinite(p.y)
+                assert math.isfinite(o.twist.twist.linear.x)
+            assert probe.odoms[1].twist.twist.linear.x > 0
+    finally:
+        stop(sim)
+    assert log.read_text().count('rejected torques') >= 1
