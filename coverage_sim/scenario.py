@@ -259,9 +259,6 @@ def resolve(raw: dict[str, Any]) -> Scenario:
             pts.append([_number(p[0], f'robots.positions[{k}][0]'),
                         _number(p[1], f'robots.positions[{k}][1]')])
         xy = np.array(pts)
-        if 'count' in robots and robots['count'] != len(xy):
-            raise ScenarioError(f'robots.count is {robots["count"]} but robots.positions '
-                                f'lists {len(xy)}')
         for k, p in enumerate(xy):
             if not domain.contains(p):
                 raise ScenarioError(f'robots.positions[{k}] {list(p)} is outside the domain')
@@ -270,6 +267,9 @@ def resolve(raw: dict[str, Any]) -> Scenario:
                 if math.dist(xy[i], xy[j]) < 2 * radius:
                     raise ScenarioError(f'robots.positions[{i}] and [{j}] overlap (distance '
                                         f'{math.dist(xy[i], xy[j]):.4f} < 2r = {2 * radius})')
+        if 'count' in robots and robots['count'] != len(xy):
+            raise ScenarioError(f'robots.count is {robots["count"]} but robots.positions '
+                                f'lists {len(xy)}')
     poses = np.column_stack([xy, np.full(len(xy), heading)])
 
     resolved = copy.deepcopy(raw)
