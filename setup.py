@@ -26,6 +26,7 @@ setup(
     entry_points={
         'console_scripts': [
             'agent = coverage_agents.agent_node:main',
+            'agent_container = coverage_agents.agent_container:main',
             'simulator = coverage_sim.simulator_node:main',
             'recorder = coverage_sim.recorder_node:main',
             'coverage = coverage_sim.cli:main',

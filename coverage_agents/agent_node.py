@@ -22,6 +22,7 @@ from geometry_msgs.msg import Point, Point32
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from coverage_agents.agent_core import AgentCore, RobotState, StepResult
 from coverage_agents.config import AGENT_PARAMETERS, READ_ONLY, agent_config
@@ -55,8 +56,17 @@ EXTRA_PARAMETERS = {
 class CoverageAgent(Node):
     """One robot's agent; see the module docstring."""
 
-    def __init__(self) -> None:
-        super().__init__('agent')
+    def __init__(self, *, namespace: str | None = None, robot_id: int | None = None,
+                 subscribe_states: bool = True) -> None:
+        """``namespace``/``robot_id`` override the command line (container mode);
+        ``subscribe_states=False`` leaves the reception of /coverage/agent_states to the
+        container, which hands every message to each of its agents (:meth:`on_state`).
+        """
+        overrides = [] if robot_id is None else [Parameter('robot_id', value=robot_id)]
+        if namespace is None:
+            super().__init__('agent', parameter_overrides=overrides)
+        else:
+            super().__init__('agent', namespace=namespace, parameter_overrides=overrides)
         params = {name: declare(self, name, default, text, name in READ_ONLY)
                   for name, (default, text) in AGENT_PARAMETERS.items()}
         extra = {name: declare(self, name, default, text)
@@ -92,7 +102,9 @@ class CoverageAgent(Node):
         self.state_pub = self.create_publisher(AgentState, AGENT_STATES_TOPIC, LATCHED)
         self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, RELIABLE)
         self.create_subscription(Odometry, 'odom', self.on_odom, RELIABLE)
-        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS)
+        if subscribe_states:
+            self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state,
+                                     STATES_QOS)
         self.create_timer(0.01, self.on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'{self.name}: k_v={self.config.k_v} k_w={self.config.k_w} '

@@ -56,21 +56,27 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
              on_exit: Any = None) -> int:
     """The Jazzy main() of every node: init, spin, shut down; returns the exit code.
 
-    Invalid parameters (ValueError from ``factory``) give 2 with a message naming them; a
-    node may end the process by raising SystemExit(code); ``on_exit(node)`` runs before the
-    node is destroyed (the recorder closes its bag there).
+    ``factory()`` builds the node; a node that hosts others lists them in ``hosted_nodes``
+    (the agent container) and they are spun by the same executor. Invalid parameters
+    (ValueError from ``factory``) give 2 with a message naming them; a node may end the
+    process by raising SystemExit(code); ``on_exit(node)`` runs before the nodes are destroyed
+    (the recorder closes its bag there).
     """
     import sys
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=args)
-    node = None
+    executor = SingleThreadedExecutor()
+    nodes: list[Any] = []
     code = 0
     try:
         node = factory()
-        rclpy.spin(node)
+        nodes = [node, *getattr(node, 'hosted_nodes', [])]
+        for n in nodes:
+            executor.add_node(n)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:
@@ -85,9 +91,10 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
         if rclpy.ok():
             raise
     finally:
-        if node is not None:
-            if on_exit is not None:
-                on_exit(node)
-            node.destroy_node()
+        executor.shutdown()
+        if nodes and on_exit is not None:
+            on_exit(nodes[0])
+        for n in reversed(nodes):
+            n.destroy_node()
         rclpy.try_shutdown()
     return code

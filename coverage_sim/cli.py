@@ -24,6 +24,8 @@ def _parser() -> argparse.ArgumentParser:
                      help='override a scenario field, e.g. --set robots.count=6')
     run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a private one)')
     run.add_argument('--no-progress', action='store_true', help='no progress line')
+    run.add_argument('--robots-per-process', type=int, default=1, metavar='K',
+                     help='container mode: K agent nodes per process (default 1)')
     run.add_argument('--fault', action='append', default=[], metavar='ACTION:TARGET@T',
                      help='inject a fault at sim time T: kill (SIGKILL), term (SIGTERM) or '
                           'restart robot_<i>, simulator or recorder, e.g. kill:robot_2@3')
@@ -78,8 +80,12 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             print(f'coverage: {exc}', file=sys.stderr)
             return 2
+        if args.robots_per_process < 1:
+            print('coverage: --robots-per-process must be >= 1', file=sys.stderr)
+            return 2
         return execute(scenario, out, scenario.mode, progress=not args.no_progress,
-                       domain_id=args.domain_id, faults=faults)
+                       domain_id=args.domain_id, faults=faults,
+                       robots_per_process=args.robots_per_process)
     if args.command == 'analyze':
         from coverage_sim.analysis import BagError, analyze
         path = Path(args.path)

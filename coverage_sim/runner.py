@@ -22,6 +22,7 @@ import yaml
 from coverage_sim.scenario import Scenario
 
 AGENT_MODULE = 'coverage_agents.agent_node'
+CONTAINER_MODULE = 'coverage_agents.agent_container'
 SIMULATOR_MODULE = 'coverage_sim.simulator_node'
 RECORDER_MODULE = 'coverage_sim.recorder_node'
 
@@ -53,6 +54,7 @@ class Child:
     log: IO[bytes]
     role: str
     reported: bool = False
+    robots: tuple[int, ...] = ()   # the robots an agent process hosts
 
 
 @dataclass
@@ -64,14 +66,15 @@ class Run:
     env: dict[str, str]
     children: list[Child] = field(default_factory=list)
 
-    def start(self, name: str, role: str, module: str, ros_args: list[str]) -> Child:
+    def start(self, name: str, role: str, module: str, ros_args: list[str],
+              robots: tuple[int, ...] = ()) -> Child:
         """Start one node process, its output into logs/<name>.log."""
         # Appending: a restarted agent continues its log.
         log = open(self.out / 'logs' / f'{name}.log', 'ab')  # noqa: SIM115 - closed in stop
         cmd = [sys.executable, '-m', module, '--ros-args', *ros_args]
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
                                 stdin=subprocess.DEVNULL)
-        child = Child(name, proc, log, role)
+        child = Child(name, proc, log, role, robots=robots)
         self.children.append(child)
         return child
 
@@ -90,7 +93,8 @@ class Run:
             c.log.close()
 
 
-def prepare(scenario: Scenario, out: Path, mode: str) -> dict[str, Path]:
+def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0
+            ) -> dict[str, Path]:
     """Create the run directory with scenario.yaml and the parameter files."""
     (out / 'logs').mkdir(parents=True)
     (out / 'params').mkdir()
@@ -115,6 +119,7 @@ def prepare(scenario: Scenario, out: Path, mode: str) -> dict[str, Path]:
         'half_wheelbase': plant.half_wheelbase, 'friction_v': plant.friction_v,
         'friction_w': plant.friction_w, 'control_rate': scenario.control_rate,
         'substeps': scenario.substeps, 'mode': mode, 'recorder': True,
+        'agent_processes': agent_processes,
         'barrier_timeout': scenario.barrier_timeout, 'duration': scenario.duration,
         'realtime_factor': scenario.realtime_factor,
         'initial_poses': [float(v) for v in scenario.initial_poses.ravel()],
@@ -160,14 +165,18 @@ class Fault:
 
 
 def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
-            domain_id: int | None = None, faults: list[Fault] | None = None) -> int:
+            domain_id: int | None = None, faults: list[Fault] | None = None,
+            robots_per_process: int = 1) -> int:
     """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C).
 
-    ``faults`` are injected when the simulator's clock passes their time (see :class:`Fault`).
+    ``faults`` are injected when the simulator's clock passes their time (see :class:`Fault`);
+    a fault on robot_<i> acts on the process hosting it (in container mode, with its
+    co-hosted robots). ``robots_per_process`` K > 1 hosts K agent nodes per process
+    (agent_container).
     """
     from coverage_sim.analysis import analyze
 
-    paths = prepare(scenario, out, mode)
+    paths = prepare(scenario, out, mode, -(-scenario.n_robots // robots_per_process))
     env = run_environment(domain_id)
     run = Run(scenario, out, env)
     n = scenario.n_robots
@@ -179,10 +188,23 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     print(f'[coverage] {scenario.name}: {n} robots, {mode}, {scenario.duration} s sim time, '
           f'ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, output {out}', flush=True)
 
-    def start_agent(i: int) -> Child:
-        return run.start(f'robot_{i}', 'agent', AGENT_MODULE, [
-            '-r', f'__ns:=/robot_{i}', '--params-file', str(paths['agents']),
-            '-p', f'robot_id:={i}'])
+    groups = [tuple(range(a, min(a + robots_per_process, n)))
+              for a in range(0, n, robots_per_process)]
+
+    def start_agents(ids: tuple[int, ...]) -> Child:
+        if len(ids) == 1 and robots_per_process == 1:
+            return run.start(f'robot_{ids[0]}', 'agent', AGENT_MODULE, [
+                '-r', f'__ns:=/robot_{ids[0]}', '--params-file', str(paths['agents']),
+                '-p', f'robot_id:={ids[0]}'], robots=ids)
+        return run.start(f'agents_{ids[0]}-{ids[-1]}', 'agent', CONTAINER_MODULE, [
+            '--params-file', str(paths['agents']),
+            '-p', f'robot_ids:=[{",".join(map(str, ids))}]'], robots=ids)
+
+    def host_of(target: str) -> tuple[int, ...] | None:
+        if not target.startswith('robot_'):
+            return None
+        rid = int(target.split('_')[1])
+        return next(g for g in groups if rid in g)
 
     watcher = None
     try:
@@ -191,8 +213,8 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         recorder = run.start('recorder', 'recorder', RECORDER_MODULE, [
             '-p', f'output:={out / "bag"}', '-p', f'robot_count:={n}',
             '-p', f'scenario_file:={out / "scenario.yaml"}', '-p', 'use_sim_time:=true'])
-        for i in range(n):
-            start_agent(i)
+        for group in groups:
+            start_agents(group)
         simulator = run.start('simulator', 'simulator', SIMULATOR_MODULE,
                               ['--params-file', str(paths['simulator'])])
         while True:
@@ -200,17 +222,19 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             sim_t = float(watcher.sim.get('t', -1.0))
             while pending and sim_t >= pending[0].t:
                 fault = pending.pop(0)
-                live = [c for c in run.children
-                        if c.name == fault.target and c.process.poll() is None]
-                print(f'\n[coverage] fault at t={sim_t:.2f} s: {fault.action} {fault.target}',
-                      file=sys.stderr)
+                group = host_of(fault.target)
+                live = [c for c in run.children if c.process.poll() is None and
+                        (c.robots == group if group else c.name == fault.target)]
+                print(f'\n[coverage] fault at t={sim_t:.2f} s: {fault.action} {fault.target}'
+                      + (f' (process hosting robots {list(group)})' if group and len(group) > 1
+                         else ''), file=sys.stderr)
                 if fault.action == 'restart':
                     if live:
                         print(f'[coverage] {fault.target} is running; not restarted',
                               file=sys.stderr)
-                    else:
-                        start_agent(int(fault.target.split('_')[1]))
-                        restarted.append(int(fault.target.split('_')[1]))
+                    elif group:
+                        start_agents(group)
+                        restarted.extend(group)
                 for c in live if fault.action != 'restart' else []:
                     c.process.send_signal(signal.SIGKILL if fault.action == 'kill'
                                           else signal.SIGTERM)
@@ -224,8 +248,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             for c in run.children:
                 if c.role == 'agent' and not c.reported and c.process.poll() is not None:
                     c.reported = True
-                    rid = int(c.name.split('_')[1])
-                    dropped.append(rid)
+                    dropped.extend(c.robots)
                     print(f'\n[coverage] agent {c.name} exited with code '
                           f'{c.process.returncode}; the swarm goes on without it '
                           f'(see logs/{c.name}.log)', file=sys.stderr)
@@ -259,6 +282,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                    'real_time_factor': result['sim_time_s'] / sim_wall if sim_wall > 0 else None,
                    'dropped_robots': sorted(set(dropped) | set(result['dropped_robots'])),
                    'restarted_robots': sorted(set(restarted)),
+                   'robots_per_process': robots_per_process,
                    'exit_code': code})
     (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
     rtf = result['real_time_factor']

@@ -63,6 +63,8 @@ PARAMETERS = {
     'mode': ('lockstep', 'lockstep or realtime.'),
     'barrier_timeout': (2.0, 'Wall seconds a tick waits for a silent robot before dropping it.'),
     'startup_timeout': (30.0, 'Wall seconds to wait for every agent to connect at start.'),
+    'agent_processes': (0, 'Processes hosting the agents (container mode; 0: one per robot): '
+                           'each subscribes once to the agent states.'),
     'recorder': (False, 'Also wait at start until a recorder subscribes to every topic.'),
     'settle_time': (1.0, 'Wall seconds to wait after everyone is connected, so that every '
                          'peer has matched every other before tick 0.'),
@@ -121,6 +123,7 @@ class Simulator(Node):
         self.started = False
         self.connected_at: float | None = None
         self.expect_recorder = bool(p['recorder'])
+        self.agent_processes = int(p['agent_processes']) or n
         self.settle_time = float(p['settle_time'])
         self.recorder_ready = False
         if self.expect_recorder:
@@ -180,7 +183,7 @@ class Simulator(Node):
         if self.expect_recorder and not self.recorder_ready:
             return False
         if self.count_publishers(AGENT_STATES_TOPIC) < self.n or \
-                self.count_subscribers(AGENT_STATES_TOPIC) < self.n + rec:
+                self.count_subscribers(AGENT_STATES_TOPIC) < self.agent_processes + rec:
             return False
         return all(self.count_subscribers(f'/{robot_name(i)}/odom') >= 1 + rec and
                    self.count_publishers(f'/{robot_name(i)}/wheel_torques') >= 1 and

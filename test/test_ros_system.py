@@ -113,3 +113,14 @@ def test_bad_scenarios_exit_2_naming_the_field(tmp_path, override, field):
     assert res.returncode == 2, res.stdout + res.stderr
     assert field in res.stderr
     assert not out.exists()
+
+
+def test_container_mode_gives_the_same_lockstep_run(lockstep_runs, tmp_path):
+    out, summary = run(tmp_path, 'k2', S1, '--seed', '3', '--set', 'robots.count=5',
+                       '--duration', '6', '--robots-per-process', '2')
+    assert summary['robots_per_process'] == 2
+    assert {p.name for p in (out / 'logs').iterdir()} >= {'agents_0-1.log', 'agents_2-3.log',
+                                                          'agents_4-4.log'}
+    one = read_bag(lockstep_runs[0][0] / 'bag')
+    two = read_bag(out / 'bag')
+    assert np.array_equal(one.states, two.states)
