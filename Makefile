@@ -5,7 +5,7 @@ ENV := source scripts/env.sh
 OUT ?= runs/demo
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test lint bench-core clean
+.PHONY: setup demo test lint bench-core bench clean
 
 setup:
 	@bash scripts/setup.sh
@@ -26,6 +26,9 @@ lint: setup
 
 bench-core: setup
 	@$(ENV) && python -m coverage_agents.bench_core
+
+bench: setup
+	@$(ENV) && coverage bench --out runs/bench
 
 clean:
 	rm -rf build install log .venv runs

@@ -49,6 +49,8 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument('--reuse', action='store_true',
                      help='analyse earlier runs of the same scenarios in --out again instead '
                           'of running them (engine ros)')
+    sub.add_parser('bench', help='benchmarks: agent step, accuracy, swarm, transport, system '
+                                 '(coverage bench --help)', add_help=False)
     sim = sub.add_parser('simulate', help='the reference simulation, one process, no ROS')
     sim.add_argument('scenario')
     sim.add_argument('--seed', type=int)
@@ -58,6 +60,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``coverage`` console script."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ['bench']:   # its own parser: many options of its own
+        from coverage_sim.bench import main as bench_main
+        return bench_main(argv[1:])
     args = _parser().parse_args(argv)
     if args.command == 'run':
         overrides = list(args.set)

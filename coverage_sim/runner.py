@@ -93,6 +93,19 @@ class Run:
             c.log.close()
 
 
+def process_usage(pid: int) -> tuple[float, float] | None:
+    """(CPU seconds, peak resident memory in MB) of a live process, from /proc."""
+    try:
+        stat = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        status = Path(f'/proc/{pid}/status').read_text()
+    except OSError:
+        return None
+    cpu = (int(stat[11]) + int(stat[12])) / os.sysconf('SC_CLK_TCK')
+    peak = next((int(line.split()[1]) / 1024 for line in status.splitlines()
+                 if line.startswith('VmHWM:')), 0.0)
+    return cpu, peak
+
+
 def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0
             ) -> dict[str, Path]:
     """Create the run directory with scenario.yaml and the parameter files."""
@@ -207,6 +220,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         return next(g for g in groups if rid in g)
 
     watcher = None
+    usage_by_role: dict[str, dict[str, Any]] = {}
     try:
         # The runner's own node first, so it has discovered the graph by the first tick.
         watcher = ProgressWatcher(env, scenario, show=progress)
@@ -265,12 +279,23 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         if watcher is not None:
             watcher.close()
         time.sleep(0.5)  # let the recorder take the last messages
+        for c in run.children:
+            usage = process_usage(c.process.pid) if c.process.poll() is None else None
+            if usage is not None:
+                role = usage_by_role.setdefault(c.role, {'cpu_s': 0.0, 'peak_mb': [],
+                                                         'robots': 0})
+                role['cpu_s'] += usage[0]
+                role['peak_mb'].append(usage[1])
+                role['robots'] += len(c.robots)
         agents = [c for c in run.children if c.role == 'agent']
         others = [c for c in run.children if c.role == 'simulator']
         run.stop(agents + others)
         run.stop([c for c in run.children if c.role == 'recorder'])
     wall = time.monotonic() - wall0
     sim_wall = float(watcher.sim.get('wall_s', 0.0)) if watcher is not None else 0.0
+    if watcher is not None and 'cpu_s' in watcher.sim:   # it reports its own, it has exited
+        usage_by_role['simulator'] = {'cpu_s': float(watcher.sim['cpu_s']),
+                                      'peak_mb': [float(watcher.sim['peak_mb'])], 'robots': 0}
     try:
         result = analyze(out / 'bag', out)
     except Exception as exc:  # noqa: BLE001 - report, keep the exit code meaningful
@@ -283,6 +308,12 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                    'dropped_robots': sorted(set(dropped) | set(result['dropped_robots'])),
                    'restarted_robots': sorted(set(restarted)),
                    'robots_per_process': robots_per_process,
+                   # CPU seconds and peak RSS [MB] per role, of the processes alive at the end.
+                   'processes': {role: {'cpu_s': u['cpu_s'],
+                                        'peak_mb_max': max(u['peak_mb']),
+                                        'peak_mb_mean': sum(u['peak_mb']) / len(u['peak_mb']),
+                                        'count': len(u['peak_mb']), 'robots': u['robots']}
+                                 for role, u in usage_by_role.items()},
                    'exit_code': code})
     (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
     rtf = result['real_time_factor']

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import resource
 import sys
 import time
 
@@ -281,7 +282,9 @@ class Simulator(Node):
             't': t, 'tick': self.tick, 'collisions': self.counter.collisions,
             'boundary_exits': self.counter.boundary_exits, 'dropped': sorted(self.dropped),
             'rejected': self.rejected,
-            'wall_s': time.monotonic() - self.start_wall})))
+            'wall_s': time.monotonic() - self.start_wall,
+            'cpu_s': (lambda u: u.ru_utime + u.ru_stime)(resource.getrusage(resource.RUSAGE_SELF)),
+            'peak_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})))
         self.deadline = time.monotonic() + self.barrier_timeout
         if self.duration > 0 and t >= self.duration - 1e-9:
             self.get_logger().info(f'reached {self.duration} s sim time: done')

@@ -1,0 +1,344 @@
+"""``coverage bench --out DIR``: how many robots, how fast. Tables printed and written as CSV
+and markdown into DIR, each a median over repeats with its spread, all in one run.
+
+1. agent step vs neighbours, per integration method, with the centroid error;
+2. centroid accuracy vs cost: the exact method against the grid method at several spacings;
+3. whole-swarm step (every robot's own cell and centroid) against a centralized baseline
+   (scipy.spatial.Voronoi of the points mirrored across the square's edges, same integration);
+4. the transport ceiling: a bare rclpy swarm of N processes publishing at rate f to one
+   shared topic and subscribed to it, receptions per second and CPU per reception;
+5. the ROS system end to end: lockstep real-time factor, wall time per tick, receptions per
+   second, CPU per tick by role and peak memory, one process per robot and in container mode;
+   and a figure of the real-time factor against N.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coverage_agents.bench_core import bench as agent_step_bench
+from coverage_agents.density import density_from_config
+from coverage_agents.geometry import ConvexDomain, voronoi_cell
+from coverage_agents.integration import cell_moments
+
+BIMODAL = density_from_config({'type': 'gaussian_mixture', 'components': [
+    {'mean': [1 / 3, 1 / 3], 'sigma': 0.18}, {'mean': [5 / 3, 5 / 3], 'sigma': 0.18}]})
+SQUARE = ConvexDomain.rectangle(2.0, 2.0)
+
+
+def median_spread(samples: Sequence[float]) -> tuple[float, float, float]:
+    """(median, min, max)."""
+    return statistics.median(samples), min(samples), max(samples)
+
+
+def timed(fn: Callable[[], Any], repeats: int) -> list[float]:
+    """Wall seconds of ``repeats`` calls."""
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def write_table(out: Path, name: str, header: list[str], rows: list[list[Any]],
+                title: str) -> str:
+    """CSV and markdown of a table; returns the markdown (also printed)."""
+    with open(out / f'{name}.csv', 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return f'{v:.4g}'
+        return str(v)
+    md = [f'### {title}', '', '| ' + ' | '.join(header) + ' |',
+          '|' + '---|' * len(header)]
+    md += ['| ' + ' | '.join(fmt(v) for v in row) + ' |' for row in rows]
+    text = '\n'.join(md) + '\n'
+    (out / f'{name}.md').write_text(text)
+    print(text, flush=True)
+    return text
+
+
+# -- 1, 2: one agent -------------------------------------------------------------------------
+def table_agent_step(out: Path, repeats: int) -> str:
+    """Agent step time vs neighbours, per method."""
+    rows = []
+    for k in (5, 19, 49, 99):
+        for method in ('exact', 'grid'):
+            runs = [agent_step_bench(k, method, repeats=100, seed=r) for r in range(repeats)]
+            med, lo, hi = median_spread([ms for ms, _ in runs])
+            rows.append([k, method, med, lo, hi, statistics.fmean(e for _, e in runs)])
+    return write_table(out, 'agent_step', ['neighbours', 'method', 'median_ms', 'min_ms',
+                                           'max_ms', 'centroid_error_m'], rows,
+                       '1. Agent step (cell + centroid + control law)')
+
+
+def table_accuracy(out: Path, repeats: int) -> str:
+    """Centroid error and cost of the grid method vs the exact method."""
+    rng = np.random.default_rng(0)
+    cells = []
+    for _ in range(40):
+        pts = rng.uniform(0, 2, (20, 2))
+        cells.append(voronoi_cell(pts[0], pts[1:], SQUARE))
+    exact = [cell_moments(c.polygon, c.generator, BIMODAL).centroid for c in cells]
+    rows = []
+    t = timed(lambda: [cell_moments(c.polygon, c.generator, BIMODAL) for c in cells], repeats)
+    med, lo, hi = median_spread([1e3 * x / len(cells) for x in t])
+    rows.append(['exact', '', med, lo, hi, 0.0])
+    for h in (0.04, 0.02, 0.01, 0.005, 0.0025):
+        t = timed(lambda h=h: [cell_moments(c.polygon, c.generator, BIMODAL, 'grid', h)
+                               for c in cells], repeats)
+        med, lo, hi = median_spread([1e3 * x / len(cells) for x in t])
+        err = statistics.fmean(math.dist(e, cell_moments(c.polygon, c.generator, BIMODAL,
+                                                         'grid', h).centroid)
+                               for e, c in zip(exact, cells, strict=True))
+        rows.append(['grid', h, med, lo, hi, err])
+    return write_table(out, 'accuracy', ['method', 'grid_m', 'median_ms_per_cell', 'min_ms',
+                                         'max_ms', 'mean_centroid_error_m'], rows,
+                       '2. Centroid accuracy vs cost (exact = error reference)')
+
+
+# -- 3: the swarm ----------------------------------------------------------------------------
+def centralized_cells(pts: np.ndarray) -> list[np.ndarray]:
+    """Voronoi cells of the points in the 2 m square by scipy with mirrored points."""
+    from scipy.spatial import Voronoi
+    n = len(pts)
+    mirrored = np.vstack([pts, pts * [-1, 1], pts * [1, -1], [4, 0] + pts * [-1, 1],
+                          [0, 4] + pts * [1, -1]])
+    vor = Voronoi(mirrored)
+    cells = []
+    for i in range(n):
+        region = vor.regions[vor.point_region[i]]
+        poly = vor.vertices[region]
+        centre = poly.mean(axis=0)
+        order = np.argsort(np.arctan2(poly[:, 1] - centre[1], poly[:, 0] - centre[0]))
+        cells.append(np.clip(poly[order], 0.0, 2.0))
+    return cells
+
+
+def table_swarm(out: Path, repeats: int) -> str:
+    """Whole-swarm step: decentralized (each robot its own cell) vs centralized."""
+    rows = []
+    for n in (20, 100, 200, 500):
+        pts = np.random.default_rng(n).uniform(0.0, 2.0, (n, 2))
+
+        def decentralized(pts: np.ndarray = pts) -> None:
+            for i in range(len(pts)):
+                c = voronoi_cell(pts[i], np.delete(pts, i, 0), SQUARE)
+                cell_moments(c.polygon, c.generator, BIMODAL)
+
+        def centralized(pts: np.ndarray = pts) -> None:
+            for i, poly in enumerate(centralized_cells(pts)):
+                cell_moments(tuple(map(tuple, poly)), tuple(pts[i]), BIMODAL)
+
+        reps = max(1, repeats if n <= 100 else repeats // 2)
+        d_med, d_lo, d_hi = median_spread([1e3 * x for x in timed(decentralized, reps)])
+        c_med, c_lo, c_hi = median_spread([1e3 * x for x in timed(centralized, reps)])
+        rows.append([n, d_med, d_lo, d_hi, c_med, c_lo, c_hi, d_med / c_med])
+    return write_table(out, 'swarm_step', ['N', 'decentralized_ms', 'min', 'max',
+                                           'centralized_ms', 'min', 'max', 'ratio'], rows,
+                       '3. Whole-swarm step: every robot its own cell vs scipy Voronoi')
+
+
+# -- 4: transport ceiling --------------------------------------------------------------------
+TRANSPORT_PEER = r"""
+import resource, sys, time, rclpy
+from coverage_msgs.msg import AgentState
+from coverage_agents.ros_common import STATES_QOS
+rate, seconds, executor_kind, start_at = float(sys.argv[1]), float(sys.argv[2]), sys.argv[3], \
+    float(sys.argv[4])
+rclpy.init()
+node = rclpy.create_node('peer')
+count = [0]
+pub = node.create_publisher(AgentState, '/bench/states', STATES_QOS)
+node.create_subscription(AgentState, '/bench/states', lambda m: count.__setitem__(0, count[0] + 1),
+                         STATES_QOS)
+msg = AgentState(robot_id=1, name='robot_1', x=1.0, y=1.0, radius=0.1)
+if executor_kind == 'events':
+    from rclpy.experimental import EventsExecutor
+    ex = EventsExecutor()
+else:
+    ex = rclpy.executors.SingleThreadedExecutor()
+ex.add_node(node)
+while time.time() < start_at:
+    ex.spin_once(timeout_sec=0.05)
+c0 = count[0]
+u0 = resource.getrusage(resource.RUSAGE_SELF)
+t0 = time.monotonic()
+node.create_timer(1.0 / rate, lambda: pub.publish(msg))
+while time.monotonic() - t0 < seconds:
+    ex.spin_once(timeout_sec=0.01)
+u1 = resource.getrusage(resource.RUSAGE_SELF)
+print(count[0] - c0, (u1.ru_utime + u1.ru_stime) - (u0.ru_utime + u0.ru_stime), flush=True)
+"""
+
+
+def transport(n: int, rate: float, seconds: float, executor: str,
+              domain: int) -> tuple[float, float]:
+    """(receptions per second, CPU microseconds per reception) of a bare rclpy swarm."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    start_at = time.time() + 4.0 + 0.15 * n   # everyone discovered before measuring
+    procs = [subprocess.Popen([sys.executable, '-c', TRANSPORT_PEER, str(rate), str(seconds),
+                               executor, str(start_at)], env=env, stdout=subprocess.PIPE,
+                              text=True) for _ in range(n)]
+    total = cpu = 0.0
+    for p in procs:
+        out, _ = p.communicate(timeout=120 + seconds)
+        got, used = out.split()
+        total += float(got)
+        cpu += float(used)
+    return total / seconds, 1e6 * cpu / max(total, 1.0)
+
+
+def table_transport(out: Path, n: int, rates: Sequence[float], seconds: float,
+                    domain: int) -> tuple[str, float]:
+    """Receptions/s of N processes at several rates, for both executors; the ceiling."""
+    rows = []
+    ceiling = 0.0
+    for executor in ('events', 'single_threaded'):
+        for f in rates:
+            rec, cpu = transport(n, f, seconds, executor, domain)
+            rows.append([executor, n, f, n * n * f, rec, cpu])
+            if executor == 'events':
+                ceiling = max(ceiling, rec)
+    text = write_table(out, 'transport', ['executor', 'N', 'rate_hz', 'offered_per_s',
+                                          'receptions_per_s', 'cpu_us_per_reception'], rows,
+                       f'4. Transport ceiling: {n} rclpy processes, one shared topic')
+    return text, ceiling
+
+
+# -- 5: the system ---------------------------------------------------------------------------
+def system_run(n: int, k: int, duration: float, domain: int, tmp: Path) -> dict[str, Any]:
+    """One lockstep run of s1_gaussian with N robots, K per process; its summary."""
+    from coverage_sim.runner import execute
+    from coverage_sim.scenario import load_scenario
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / 'config' / 'scenarios' /
+                             's1_gaussian.yaml', [f'robots.count={n}', f'duration={duration}',
+                                                  'simulator.barrier_timeout=30'])
+    out = tmp / f'n{n}_k{k}'
+    code = execute(scenario, out, 'lockstep', progress=False, domain_id=domain,
+                   robots_per_process=k)
+    summary = json.loads((out / 'summary.json').read_text())
+    summary['exit_code'] = code
+    return summary
+
+
+def table_system(out: Path, sizes: Sequence[int], container_k: int, duration: float,
+                 domain: int, ceiling: float) -> tuple[str, list[list[Any]]]:
+    """Real-time factor and costs of the ROS system, per N and mode."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            for k in (1, container_k):
+                if k > n:
+                    continue
+                s = system_run(n, k, duration, domain, Path(tmp))
+                ticks = s['ticks'] - 1
+                wall = s['simulation_wall_time_s']
+                # receptions per tick: every agent node gets N states and its odometry, the
+                # simulator N torques, the recorder everything (clock, sim status, N odom,
+                # N torques, N states, N statuses); container mode shares the state topic.
+                procs = math.ceil(n / k)
+                per_tick = procs * n + n + n + (2 + 4 * n)
+                rec_s = per_tick * ticks / wall
+                p = s['processes']
+                rows.append([n, 'one per robot' if k == 1 else f'container K={k}',
+                             s['real_time_factor'], 1e3 * wall / ticks, rec_s,
+                             rec_s / ceiling if ceiling else math.nan,
+                             1e3 * p['agent']['cpu_s'] / ticks,
+                             1e3 * p.get('simulator', {}).get('cpu_s', math.nan) / ticks,
+                             1e3 * p['recorder']['cpu_s'] / ticks,
+                             p['agent']['peak_mb_max'],
+                             p['agent']['peak_mb_mean'] * p['agent']['count'] / n])
+    text = write_table(out, 'system', ['N', 'mode', 'real_time_factor', 'wall_ms_per_tick',
+                                       'receptions_per_s', 'of_ceiling', 'agents_cpu_ms_tick',
+                                       'simulator_cpu_ms_tick', 'recorder_cpu_ms_tick',
+                                       'peak_mb_per_process', 'mb_per_robot'], rows,
+                       f'5. ROS system, lockstep, s1_gaussian, {duration} s sim (CPU includes '
+                       f'process start-up)')
+    return text, rows
+
+
+def figure_rtf(rows: list[list[Any]], path: Path) -> None:
+    """Real-time factor vs N for both modes."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for mode in sorted({r[1] for r in rows}):
+        pts = [(r[0], r[2]) for r in rows if r[1] == mode]
+        ax.plot(*zip(*pts, strict=True), 'o-', label=mode)
+    ax.axhline(1.0, color='grey', ls='--', lw=0.8)
+    ax.set_xlabel('robots N')
+    ax.set_ylabel('real-time factor (lockstep)')
+    ax.set_xscale('log')
+    ax.set_yscale('log')
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=200)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``coverage bench``."""
+    ap = argparse.ArgumentParser(prog='coverage bench', description=__doc__.split('\n')[0])
+    ap.add_argument('--out', required=True)
+    ap.add_argument('--repeats', type=int, default=5)
+    ap.add_argument('--sizes', default='5,20,50,100', help='N of table 5')
+    ap.add_argument('--container', type=int, default=10, help='K of container mode')
+    ap.add_argument('--duration', type=float, default=2.0, help='sim seconds per system run')
+    ap.add_argument('--transport-n', type=int, default=20)
+    ap.add_argument('--transport-rates', default='20,50,100,200')
+    ap.add_argument('--transport-seconds', type=float, default=5.0)
+    ap.add_argument('--only', default='1,2,3,4,5', help='which tables')
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    only = {int(x) for x in args.only.split(',')}
+    domain = int(os.environ.get('ROS_DOMAIN_ID', os.getpid() % 100 + 1))
+    parts = [f'# coverage bench ({time.strftime("%Y-%m-%d %H:%M")}, {os.cpu_count()} cores)\n']
+    if 1 in only:
+        parts.append(table_agent_step(out, args.repeats))
+    if 2 in only:
+        parts.append(table_accuracy(out, args.repeats))
+    if 3 in only:
+        parts.append(table_swarm(out, args.repeats))
+    ceiling = 0.0
+    if 4 in only:
+        text, ceiling = table_transport(out, args.transport_n,
+                                        [float(r) for r in args.transport_rates.split(',')],
+                                        args.transport_seconds, domain)
+        parts.append(text + f'\nCeiling (EventsExecutor, max over rates): {ceiling:.0f} '
+                            f'receptions/s\n')
+    if 5 in only:
+        text, rows = table_system(out, [int(x) for x in args.sizes.split(',')],
+                                  args.container, args.duration, domain, ceiling)
+        parts.append(text)
+        if rows:
+            figure_rtf(rows, out / 'rtf_vs_n.png')
+            parts.append('![real-time factor vs N](rtf_vs_n.png)\n')
+    (out / 'bench.md').write_text('\n'.join(parts))
+    print(f'[coverage bench] tables in {out}', flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

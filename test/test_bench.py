@@ -1,0 +1,29 @@
+"""The benchmarks run and write their tables (numbers are read by people, not asserted)."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+
+from ros_helpers import executable, private_domain, ros_env
+
+
+def test_coverage_bench_writes_every_table_it_was_asked_for(tmp_path):
+    out = tmp_path / 'bench'
+    res = subprocess.run([str(executable('coverage')), 'bench', '--out', str(out), '--only',
+                          '1,2,4', '--repeats', '1', '--transport-n', '3',
+                          '--transport-rates', '20', '--transport-seconds', '2'],
+                         capture_output=True, text=True, timeout=300,
+                         env=ros_env(private_domain()))
+    assert res.returncode == 0, res.stderr
+    for name in ('agent_step', 'accuracy', 'transport'):
+        rows = list(csv.DictReader(open(out / f'{name}.csv')))
+        assert rows, name
+        assert (out / f'{name}.md').read_text().startswith('### ')
+    steps = list(csv.DictReader(open(out / 'agent_step.csv')))
+    assert {r['neighbours'] for r in steps} == {'5', '19', '49', '99'}
+    assert all(float(r['median_ms']) > 0 for r in steps)
+    transport = list(csv.DictReader(open(out / 'transport.csv')))
+    # 3 peers each hear all 3 publishers at 20 Hz for 2 s: about 360 receptions, 180/s.
+    assert all(100 < float(r['receptions_per_s']) < 250 for r in transport), transport
+    assert 'Ceiling' in (out / 'bench.md').read_text()
