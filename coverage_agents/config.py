@@ -35,7 +35,9 @@ AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
     'avoidance': (False, 'Use the collision avoidance law (26)-(32).'),
     'repulsion_radius': (0.0, 'R_r [m], 2r < R_r < R_d; 0 means 1.3 * 2r (DESIGN s5).'),
     'detection_radius': (0.0, 'R_d [m], > R_r; 0 means 3r (paper).'),
-    'repulsion_gradient_max': (100.0, 'Saturation of each pair gradient of V_a [m], > 0.'),
+    'repulsion_gradient_max': (1.0e6, 'Saturation of each pair gradient of V_a [m], > 0: only '
+                                      'to keep it finite; a low cap makes near-contact pairs '
+                                      'equal, so a robot can be squeezed into one.'),
     'v_max': (0.0, 'Limit on |v_d| [m/s]; 0 means none.'),
     'w_max': (0.0, 'Limit on |w_d| [rad/s]; 0 means none.'),
     'torque_max': (0.0, 'Limit on each |wheel torque| [N m]; 0 means none.'),

@@ -68,6 +68,9 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=args)
+    # Not rclpy.experimental.EventsExecutor, though it costs 1.7-3x less CPU per reception
+    # (coverage bench, table 4): with it these nodes' steady-clock timers never fired and the
+    # processes ignored SIGINT (rclpy 7.1.6).
     executor = SingleThreadedExecutor()
     nodes: list[Any] = []
     code = 0

@@ -27,6 +27,20 @@ SIMULATOR_MODULE = 'coverage_sim.simulator_node'
 RECORDER_MODULE = 'coverage_sim.recorder_node'
 
 
+def _die_with_parent() -> None:
+    """In a child, before exec: get SIGTERM when the runner dies, however it dies (Linux)."""
+    try:
+        import ctypes
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def _terminate(signum: int, frame: object) -> None:
+    """SIGTERM to the runner: stop the run as Ctrl-C does (children stopped cleanly)."""
+    raise KeyboardInterrupt
+
+
 def ros_params_file(path: Path, params: dict[str, Any]) -> None:
     """Write a ROS 2 parameter file that applies ``params`` to every node (/**)."""
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}, sort_keys=True))
@@ -73,7 +87,7 @@ class Run:
         log = open(self.out / 'logs' / f'{name}.log', 'ab')  # noqa: SIM115 - closed in stop
         cmd = [sys.executable, '-m', module, '--ros-args', *ros_args]
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
-                                stdin=subprocess.DEVNULL)
+                                stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         child = Child(name, proc, log, role, robots=robots)
         self.children.append(child)
         return child
@@ -190,6 +204,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     from coverage_sim.analysis import analyze
 
     paths = prepare(scenario, out, mode, -(-scenario.n_robots // robots_per_process))
+    previous_term = signal.signal(signal.SIGTERM, _terminate)
     env = run_environment(domain_id)
     run = Run(scenario, out, env)
     n = scenario.n_robots
@@ -291,6 +306,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         others = [c for c in run.children if c.role == 'simulator']
         run.stop(agents + others)
         run.stop([c for c in run.children if c.role == 'recorder'])
+        signal.signal(signal.SIGTERM, previous_term)
     wall = time.monotonic() - wall0
     sim_wall = float(watcher.sim.get('wall_s', 0.0)) if watcher is not None else 0.0
     if watcher is not None and 'cpu_s' in watcher.sim:   # it reports its own, it has exited

@@ -290,3 +290,28 @@ def test_bad_torques_never_reach_the_plant_or_the_odometry(tmp_path):
     finally:
         stop(sim)
     assert log.read_text().count('rejected torques') >= 1
+
+
+def test_sigterm_to_the_runner_stops_every_process_it_started(tmp_path):
+    out = tmp_path / 'term_runner'
+    runner = subprocess.Popen([str(executable('coverage')), 'run', S1, '--out', str(out),
+                               '--no-progress', '--set', 'robots.count=3', '--duration', '60'],
+                              env=ros_env(private_domain()), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for_line(out / 'logs' / 'simulator.log', 'every agent is connected', 60)
+        children = [int(p) for p in open(f'/proc/{runner.pid}/task/{runner.pid}/children')
+                    .read().split()]
+        assert len(children) >= 5          # recorder, 3 agents, simulator
+        runner.terminate()
+        _, err = runner.communicate(timeout=60)
+    finally:
+        if runner.poll() is None:
+            stop(runner)
+    assert runner.returncode == 130, err
+    assert 'interrupted' in err
+    time.sleep(1.0)
+    alive = [pid for pid in children if subprocess.run(['kill', '-0', str(pid)],
+                                                       capture_output=True).returncode == 0]
+    assert not alive
+    assert (out / 'bag' / 'metadata.yaml').is_file()     # the recorder closed its bag
