@@ -201,6 +201,8 @@ def claims(results: list[CaseResult]) -> str:
                          f'treat the boundary.')
             lines.append(text)
     inc = {r.name: sum(r.h_increases) for r in results if not r.avoidance}
+    if not inc:
+        return '\n'.join(lines)
     lines.append(
         '- **H(t) non-increasing without avoidance** (Theorem 1, sign-corrected law): ticks '
         'where H rose: ' + ', '.join(f'{k} {v}' for k, v in inc.items()) +
