@@ -105,7 +105,19 @@ class CoverageAgent(Node):
         if subscribe_states:
             self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state,
                                      STATES_QOS)
-        self.create_timer(0.01, self.on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # Wall-clock timers, few wake-ups: every idle wake-up of an rclpy executor costs
+        # milliseconds of Python, and N agents share two cores. The neighbour deadline timer
+        # runs only while a step waits; the watchdog checks the odometry a few times per
+        # timeout; delayed states (fault injection only) are released every 10 ms.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.deadline_timer = self.create_timer(max(self.neighbour_timeout, 1e-3),
+                                                self.on_deadline, clock=steady)
+        self.deadline_timer.cancel()
+        if self.odom_timeout > 0:
+            self.create_timer(min(1.0, max(0.05, self.odom_timeout / 4)), self.on_watchdog,
+                              clock=steady)
+        if self.delay > 0:
+            self.create_timer(0.01, self.on_delayed, clock=steady)
         self.get_logger().info(
             f'{self.name}: k_v={self.config.k_v} k_w={self.config.k_w} '
             f'K={self.config.k_torque} avoidance={self.config.avoidance} '
@@ -206,15 +218,20 @@ class CoverageAgent(Node):
         self.try_step()
         return None
 
-    def on_timer(self) -> None:
-        """Wall-clock housekeeping: delayed states, neighbour wait deadlines, loss of the
-        simulator.
-        """
+    def on_delayed(self) -> None:
+        """Release the delayed neighbour states that are due."""
         now = time.monotonic()
         while self.delayed and self.delayed[0][0] <= now:
             self.accept(self.delayed.popleft()[1])
+
+    def on_deadline(self) -> None:
+        """The neighbour wait of the pending step is over."""
+        self.deadline_timer.cancel()
         self.try_step()
-        if self.last_odom_wall is not None and self.odom_timeout > 0 and \
+
+    def on_watchdog(self) -> None:
+        """Exit (3) when the odometry stopped for longer than odom_timeout."""
+        if self.last_odom_wall is not None and \
                 time.monotonic() - self.last_odom_wall > self.odom_timeout:
             self.get_logger().error(f'no odometry for {self.odom_timeout:.1f} s: the simulator '
                                     f'(or the robot driver) is gone; exiting')
@@ -231,7 +248,10 @@ class CoverageAgent(Node):
         missing = [j for j in waiting if j not in self.neighbours or
                    tick_of(self.neighbours[j].stamp, self.config.control_rate) < tick]
         if missing and time.monotonic() < deadline:
+            if self.deadline_timer.is_canceled():
+                self.deadline_timer.reset()   # fires neighbour_timeout from now
             return
+        self.deadline_timer.cancel()
         if missing and self.neighbour_timeout > 0:
             self.absent.update(missing)
             self.get_logger().warning(f'tick {tick}: no state from robot(s) {sorted(missing)} '

@@ -231,7 +231,8 @@ def system_run(n: int, k: int, duration: float, domain: int, tmp: Path) -> dict[
     from coverage_sim.scenario import load_scenario
     scenario = load_scenario(Path(__file__).resolve().parents[1] / 'config' / 'scenarios' /
                              's1_gaussian.yaml', [f'robots.count={n}', f'duration={duration}',
-                                                  'simulator.barrier_timeout=30'])
+                                                  'simulator.barrier_timeout=30',
+                                                  'simulator.startup_timeout=600'])
     out = tmp / f'n{n}_k{k}'
     code = execute(scenario, out, 'lockstep', progress=False, domain_id=domain,
                    robots_per_process=k)
@@ -329,6 +330,10 @@ def main(argv: list[str] | None = None) -> int:
         parts.append(text + f'\nCeiling (EventsExecutor, max over rates): {ceiling:.0f} '
                             f'receptions/s\n')
     if 5 in only:
+        if not ceiling and (out / 'transport.csv').is_file():   # from an earlier table 4
+            with open(out / 'transport.csv') as f:
+                ceiling = max((float(r['receptions_per_s']) for r in csv.DictReader(f)
+                               if r['executor'] == 'events'), default=0.0)
         text, rows = table_system(out, [int(x) for x in args.sizes.split(',')],
                                   args.container, args.duration, domain, ceiling)
         parts.append(text)

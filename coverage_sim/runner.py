@@ -148,6 +148,7 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0
         'substeps': scenario.substeps, 'mode': mode, 'recorder': True,
         'agent_processes': agent_processes,
         'barrier_timeout': scenario.barrier_timeout, 'duration': scenario.duration,
+        'startup_timeout': scenario.startup_timeout,
         'realtime_factor': scenario.realtime_factor,
         'initial_poses': [float(v) for v in scenario.initial_poses.ravel()],
         'domain_vertices': [float(c) for v in scenario.domain.vertices for c in v],

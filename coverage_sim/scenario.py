@@ -39,7 +39,7 @@ NETWORK_KEYS = {'drop_probability', 'delay', 'seed'}
 ROBOTS_KEYS = {'count', 'initial_heading', 'positions', 'clearance'}
 ROBOT_KEYS = {'radius', 'mass', 'inertia', 'wheel_radius', 'half_wheelbase', 'friction_v',
               'friction_w'}
-SIMULATOR_KEYS = {'mode', 'substeps', 'barrier_timeout', 'realtime_factor'}
+SIMULATOR_KEYS = {'mode', 'substeps', 'barrier_timeout', 'realtime_factor', 'startup_timeout'}
 MODES = ('lockstep', 'realtime')
 #: Agent parameters a scenario's controller section may not set (they come from elsewhere).
 _CONTROLLER_FORBIDDEN = {'robot_id', 'radius', 'control_rate', 'domain_vertices'} | {
@@ -64,6 +64,7 @@ class Scenario:
     mode: str
     substeps: int
     barrier_timeout: float              # [s] wall clock
+    startup_timeout: float              # [s] wall clock the simulator waits for everyone
     realtime_factor: float
     network: dict[str, float]           # drop_probability, delay [s wall], seed
 
@@ -229,6 +230,8 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     barrier_timeout = _number(sim.get('barrier_timeout', 2.0), 'simulator.barrier_timeout',
                               positive=True)
     rtf = _number(sim.get('realtime_factor', 1.0), 'simulator.realtime_factor', positive=True)
+    startup = _number(sim.get('startup_timeout', 60.0), 'simulator.startup_timeout',
+                      positive=True)
 
     net = raw.get('network', {})
     _check_keys(net, NETWORK_KEYS, 'network.')
@@ -279,7 +282,8 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     return Scenario(raw=resolved, name=name, seed=seed, duration=duration, control_rate=rate,
                     domain=domain, density=density, plant=plant, radius=radius,
                     initial_poses=poses, agent_parameters=params, mode=mode, substeps=substeps,
-                    barrier_timeout=barrier_timeout, realtime_factor=rtf, network=network)
+                    barrier_timeout=barrier_timeout, startup_timeout=startup,
+                    realtime_factor=rtf, network=network)
 
 
 def random_safe_positions(domain: ConvexDomain, count: int, radius: float, clearance: float,

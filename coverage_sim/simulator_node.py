@@ -143,7 +143,12 @@ class Simulator(Node):
                                      lambda msg, i=i: self.on_torques(i, msg), RELIABLE)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == 'lockstep':
-            self.create_timer(0.005, self.on_lockstep_timer, clock=wall)
+            # Start-up polling, then a barrier deadline timer reset at every tick: no idle
+            # wake-ups in between (each costs milliseconds of rclpy's Python executor).
+            self.startup_timer = self.create_timer(0.05, self.on_lockstep_timer, clock=wall)
+            self.barrier_timer = self.create_timer(self.barrier_timeout, self.on_barrier_timeout,
+                                                   clock=wall)
+            self.barrier_timer.cancel()
         else:
             self.create_timer(self.dt / float(p['realtime_factor']), self.on_realtime_timer,
                               clock=wall)
@@ -212,10 +217,14 @@ class Simulator(Node):
         return False
 
     def on_lockstep_timer(self) -> None:
-        """Start once connected; drop robots that miss the barrier deadline."""
-        if not self.wait_for_start():
-            return
-        if time.monotonic() > self.deadline:
+        """Start once connected."""
+        if self.wait_for_start():
+            self.startup_timer.cancel()
+
+    def on_barrier_timeout(self) -> None:
+        """Drop the robots that missed the barrier deadline of this tick."""
+        self.barrier_timer.cancel()
+        if self.started and time.monotonic() >= self.deadline - 1e-3:
             missing = [i for i in range(self.n) if self.live[i] and i not in self.arrived]
             self.get_logger().warning(f'tick {self.tick}: no torques from robot(s) {missing} '
                                       f'within {self.barrier_timeout} s; dropped from the '
@@ -286,6 +295,8 @@ class Simulator(Node):
             'cpu_s': (lambda u: u.ru_utime + u.ru_stime)(resource.getrusage(resource.RUSAGE_SELF)),
             'peak_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})))
         self.deadline = time.monotonic() + self.barrier_timeout
+        if self.mode == 'lockstep':
+            self.barrier_timer.reset()
         if self.duration > 0 and t >= self.duration - 1e-9:
             self.get_logger().info(f'reached {self.duration} s sim time: done')
             raise SystemExit(0)

@@ -56,13 +56,17 @@ def test_a_killed_agent_is_dropped_and_the_rest_converge_without_it(tmp_path, mo
 
 
 def test_a_restarted_agent_rejoins_and_the_swarm_converges_with_n(tmp_path):
-    out, res = run(tmp_path, 'restart', '--duration', '14', '--fault', 'kill:robot_2@2',
-                   '--fault', 'restart:robot_2@5')
+    # Lockstep does not wait for a dropped robot, so the restarted process (a few wall
+    # seconds to start) rejoins some sim seconds after t = 3: leave it time to converge.
+    out, res = run(tmp_path, 'restart', '--duration', '40', '--fault', 'kill:robot_2@2',
+                   '--fault', 'restart:robot_2@3')
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['restarted_robots'] == [2]
     data = read_bag(out)
     assert data.live[-1].all()                       # back in the barrier
     assert not data.live[:, 2].all()                 # it was out for a while
+    back = int(np.nonzero(~data.live[:, 2])[0][-1]) + 1
+    assert data.t[-1] - data.t[back] >= 10.0, data.t[back]
     assert summary['mse_final'] < 1e-4               # over all five again
     assert 'robot 2 is back' in (out / 'logs' / 'simulator.log').read_text()
 
