@@ -242,13 +242,14 @@ def system_run(n: int, k: int, duration: float, domain: int, tmp: Path) -> dict[
 
 
 def table_system(out: Path, sizes: Sequence[int], container_k: int, duration: float,
-                 domain: int, ceiling: float) -> tuple[str, list[list[Any]]]:
+                 domain: int, ceiling: float, single_max: int = 50
+                 ) -> tuple[str, list[list[Any]]]:
     """Real-time factor and costs of the ROS system, per N and mode."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
             for k in (1, container_k):
-                if k > n:
+                if k > n or (k == 1 and n > single_max):
                     continue
                 s = system_run(n, k, duration, domain, Path(tmp))
                 ticks = s['ticks'] - 1
@@ -305,6 +306,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--repeats', type=int, default=5)
     ap.add_argument('--sizes', default='5,20,50,100', help='N of table 5')
     ap.add_argument('--container', type=int, default=10, help='K of container mode')
+    ap.add_argument('--single-max', type=int, default=50,
+                    help='largest N also run with one process per robot')
     ap.add_argument('--duration', type=float, default=2.0, help='sim seconds per system run')
     ap.add_argument('--transport-n', type=int, default=20)
     ap.add_argument('--transport-rates', default='20,50,100,200')
@@ -335,7 +338,8 @@ def main(argv: list[str] | None = None) -> int:
                 ceiling = max((float(r['receptions_per_s']) for r in csv.DictReader(f)
                                if r['executor'] == 'events'), default=0.0)
         text, rows = table_system(out, [int(x) for x in args.sizes.split(',')],
-                                  args.container, args.duration, domain, ceiling)
+                                  args.container, args.duration, domain, ceiling,
+                                  args.single_max)
         parts.append(text)
         if rows:
             figure_rtf(rows, out / 'rtf_vs_n.png')

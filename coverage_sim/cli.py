@@ -89,9 +89,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.robots_per_process < 1:
             print('coverage: --robots-per-process must be >= 1', file=sys.stderr)
             return 2
-        return execute(scenario, out, scenario.mode, progress=not args.no_progress,
-                       domain_id=args.domain_id, faults=faults,
-                       robots_per_process=args.robots_per_process)
+        try:
+            return execute(scenario, out, scenario.mode, progress=not args.no_progress,
+                           domain_id=args.domain_id, faults=faults,
+                           robots_per_process=args.robots_per_process)
+        except ValueError as exc:   # raised before any process starts or anything is written
+            print(f'coverage: {exc}', file=sys.stderr)
+            return 2
     if args.command == 'analyze':
         from coverage_sim.analysis import BagError, analyze
         path = Path(args.path)

@@ -23,6 +23,9 @@ from coverage_sim.scenario import Scenario
 
 AGENT_MODULE = 'coverage_agents.agent_node'
 CONTAINER_MODULE = 'coverage_agents.agent_container'
+#: With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, rmw_fastrtps (Jazzy) sets Fast DDS'
+#: maxInitialPeersRange to 32: about 32 processes on one host discover each other, no more.
+LOCALHOST_PARTICIPANTS = 32
 SIMULATOR_MODULE = 'coverage_sim.simulator_node'
 RECORDER_MODULE = 'coverage_sim.recorder_node'
 
@@ -204,7 +207,16 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     """
     from coverage_sim.analysis import analyze
 
-    paths = prepare(scenario, out, mode, -(-scenario.n_robots // robots_per_process))
+    agent_processes = -(-scenario.n_robots // robots_per_process)
+    env_check = run_environment(domain_id)
+    participants = agent_processes + 3      # simulator, recorder, the runner's own node
+    if env_check.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST' and \
+            participants > LOCALHOST_PARTICIPANTS:
+        raise ValueError(
+            f'{participants} ROS processes, but localhost discovery (rmw_fastrtps) finds at '
+            f'most {LOCALHOST_PARTICIPANTS} on one host: use --robots-per-process '
+            f'{-(-scenario.n_robots // (LOCALHOST_PARTICIPANTS - 3))} or more')
+    paths = prepare(scenario, out, mode, agent_processes)
     previous_term = signal.signal(signal.SIGTERM, _terminate)
     env = run_environment(domain_id)
     run = Run(scenario, out, env)
