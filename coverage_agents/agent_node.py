@@ -92,6 +92,7 @@ class CoverageAgent(Node):
         self.neighbours: dict[int, RobotState] = {}
         self.absent: set[int] = set()
         self.pending: tuple[RobotState, int, float] | None = None
+        self.awaiting: set[int] | None = None   # robots still awaited for the pending tick
         self.last_odom_stamp = -math.inf
         self.last_odom_wall: float | None = None
         self.rejected = 0
@@ -166,6 +167,7 @@ class CoverageAgent(Node):
         self.last_published = (stamp, own.x, own.y)
         self.state_pub.publish(state)
         self.pending = (own, tick, time.monotonic() + self.neighbour_timeout)
+        self.awaiting = None
         self.try_step()
 
     def on_state(self, msg: AgentState) -> None:
@@ -212,6 +214,9 @@ class CoverageAgent(Node):
             return self.reject(f'agent state of robot {state.robot_id} older than the one '
                                f'known')
         self.neighbours[state.robot_id] = state
+        if self.awaiting is not None and self.pending is not None and \
+                tick_of(state.stamp, self.config.control_rate) >= self.pending[1]:
+            self.awaiting.discard(state.robot_id)
         if state.robot_id in self.absent:
             self.absent.discard(state.robot_id)
             self.get_logger().info(f'robot {state.robot_id} is back')
@@ -240,13 +245,19 @@ class CoverageAgent(Node):
 
     # -- step -------------------------------------------------------------------------------
     def try_step(self) -> None:
-        """Step once every expected neighbour's state of this tick is in, or at the deadline."""
+        """Step once every expected neighbour's state of this tick is in, or at the deadline.
+
+        The robots still awaited for the pending tick are kept in a set computed once per
+        tick, so each arriving state costs O(1), not a scan of the team.
+        """
         if self.pending is None:
             return
         own, tick, deadline = self.pending
-        waiting = (self.expected | set(self.neighbours)) - self.absent - {self.robot_id}
-        missing = [j for j in waiting if j not in self.neighbours or
-                   tick_of(self.neighbours[j].stamp, self.config.control_rate) < tick]
+        if self.awaiting is None:
+            waiting = (self.expected | set(self.neighbours)) - self.absent - {self.robot_id}
+            self.awaiting = {j for j in waiting if j not in self.neighbours or
+                             tick_of(self.neighbours[j].stamp, self.config.control_rate) < tick}
+        missing = self.awaiting
         if missing and time.monotonic() < deadline:
             if self.deadline_timer.is_canceled():
                 self.deadline_timer.reset()   # fires neighbour_timeout from now
@@ -257,6 +268,7 @@ class CoverageAgent(Node):
             self.get_logger().warning(f'tick {tick}: no state from robot(s) {sorted(missing)} '
                                       f'within {self.neighbour_timeout} s; not waiting for '
                                       f'them until they are heard again')
+        self.awaiting = None
         self.pending = None
         result = self.core.step(own, list(self.neighbours.values()), own.stamp)
         self.publish(own, tick, result)
