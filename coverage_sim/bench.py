@@ -149,6 +149,7 @@ def table_swarm(out: Path, repeats: int) -> str:
                 cell_moments(tuple(map(tuple, poly)), tuple(pts[i]), BIMODAL)
 
         reps = max(1, repeats if n <= 100 else repeats // 2)
+        centralized()   # warm-up: scipy's first Voronoi call pays its imports
         d_med, d_lo, d_hi = median_spread([1e3 * x for x in timed(decentralized, reps)])
         c_med, c_lo, c_hi = median_spread([1e3 * x for x in timed(centralized, reps)])
         rows.append([n, d_med, d_lo, d_hi, c_med, c_lo, c_hi, d_med / c_med])
