@@ -123,9 +123,12 @@ def test_sigterm_to_the_recorder_loses_nothing(tmp_path):
     assert 'the recorder exited with code 0' in res.stderr
     assert (out / 'bag' / 'metadata.yaml').is_file()
     data = read_bag(out)
+    assert not data.warnings                        # closed cleanly: index and metadata
     counts = data.topic_counts
-    assert all(counts[f'/robot_{i}/odom'] == counts['/clock'] for i in range(5))
-    assert len(data.t) == counts['/clock']
+    # Everything received is in the bag; the signal can only split the tick in flight.
+    assert all(abs(counts[f'/robot_{i}/odom'] - counts['/clock']) <= 1 for i in range(5))
+    assert counts['/clock'] - 1 <= len(data.t) <= counts['/clock']
+    assert len(data.t) >= 50                        # signalled at t = 3 s (tick 60)
 
 
 def test_twenty_percent_state_loss_in_realtime_still_converges(tmp_path):
