@@ -230,9 +230,11 @@ class CoverageAgent(Node):
             self.accept(self.delayed.popleft()[1])
 
     def on_deadline(self) -> None:
-        """The neighbour wait of the pending step is over."""
+        """The neighbour wait of the pending step is over (the timer is the deadline: a
+        re-check of the clock could re-arm it for a whole period if it fired a hair early).
+        """
         self.deadline_timer.cancel()
-        self.try_step()
+        self.try_step(deadline_passed=True)
 
     def on_watchdog(self) -> None:
         """Exit (3) when the odometry stopped for longer than odom_timeout."""
@@ -244,7 +246,7 @@ class CoverageAgent(Node):
             raise SystemExit(3)
 
     # -- step -------------------------------------------------------------------------------
-    def try_step(self) -> None:
+    def try_step(self, deadline_passed: bool = False) -> None:
         """Step once every expected neighbour's state of this tick is in, or at the deadline.
 
         The robots still awaited for the pending tick are kept in a set computed once per
@@ -258,7 +260,7 @@ class CoverageAgent(Node):
             self.awaiting = {j for j in waiting if j not in self.neighbours or
                              tick_of(self.neighbours[j].stamp, self.config.control_rate) < tick}
         missing = self.awaiting
-        if missing and time.monotonic() < deadline:
+        if missing and not deadline_passed and time.monotonic() < deadline:
             if self.deadline_timer.is_canceled():
                 self.deadline_timer.reset()   # fires neighbour_timeout from now
             return

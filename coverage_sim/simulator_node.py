@@ -131,7 +131,7 @@ class Simulator(Node):
             self.create_subscription(String, RECORDER_READY_TOPIC, self.on_recorder_ready,
                                      LATCHED)
         self.start_wall = time.monotonic()
-        self.deadline = math.inf
+        self.barrier_tick = -1
         self.clock_pub = self.create_publisher(ClockMsg, '/clock',
                                                QoSProfile(depth=10,
                                                           reliability=ReliabilityPolicy.RELIABLE))
@@ -224,7 +224,9 @@ class Simulator(Node):
     def on_barrier_timeout(self) -> None:
         """Drop the robots that missed the barrier deadline of this tick."""
         self.barrier_timer.cancel()
-        if self.started and time.monotonic() >= self.deadline - 1e-3:
+        # The timer is this tick's deadline (armed by publish_tick); a fire left over from a
+        # tick already integrated is ignored by the tick check.
+        if self.started and self.barrier_tick == self.tick:
             missing = [i for i in range(self.n) if self.live[i] and i not in self.arrived]
             self.get_logger().warning(f'tick {self.tick}: no torques from robot(s) {missing} '
                                       f'within {self.barrier_timeout} s; dropped from the '
@@ -294,8 +296,8 @@ class Simulator(Node):
             'wall_s': time.monotonic() - self.start_wall,
             'cpu_s': (lambda u: u.ru_utime + u.ru_stime)(resource.getrusage(resource.RUSAGE_SELF)),
             'peak_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})))
-        self.deadline = time.monotonic() + self.barrier_timeout
         if self.mode == 'lockstep':
+            self.barrier_tick = self.tick
             self.barrier_timer.reset()
         if self.duration > 0 and t >= self.duration - 1e-9:
             self.get_logger().info(f'reached {self.duration} s sim time: done')
