@@ -80,14 +80,22 @@ def test_a_killed_simulator_stops_the_run_and_the_bag_keeps_what_came_before(tmp
     assert np.all(np.isfinite(data.states))
 
 
+def start_agent_0(tmp_path, domain, *params):
+    """A lone agent process for robot 0 with extra ``name:=value`` parameters; its log."""
+    log = tmp_path / 'agent.log'
+    args = ['--ros-args', '-p', 'robot_id:=0', '-r', '__ns:=/robot_0',
+            '-p', 'neighbour_timeout:=0.0']
+    for param in params:
+        args += ['-p', param]
+    with open(log, 'wb') as sink:
+        agent = subprocess.Popen([str(executable('agent')), *args], stdout=sink,
+                                 stderr=subprocess.STDOUT, env=ros_env(domain))
+    return agent, log
+
+
 def test_an_agent_without_odometry_exits_3_after_its_timeout(tmp_path):
     domain = private_domain()
-    log = tmp_path / 'agent.log'
-    with open(log, 'wb') as sink:
-        agent = subprocess.Popen([str(executable('agent')), '--ros-args', '-p', 'robot_id:=0',
-                                  '-r', '__ns:=/robot_0', '-p', 'odom_timeout:=1.5',
-                                  '-p', 'neighbour_timeout:=0.0'],
-                                 stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    agent, log = start_agent_0(tmp_path, domain, 'odom_timeout:=1.5')
     try:
         assert wait_for_line(log, 'waiting for odometry')
         with Probe(domain) as probe:
@@ -214,12 +222,7 @@ class Probe:
 
 def test_bad_messages_to_an_agent_are_rejected_counted_and_never_reach_a_torque(tmp_path):
     domain = private_domain()
-    log = tmp_path / 'agent.log'
-    with open(log, 'wb') as sink:
-        agent = subprocess.Popen([str(executable('agent')), '--ros-args', '-p', 'robot_id:=0',
-                                  '-r', '__ns:=/robot_0', '-p', 'neighbour_timeout:=0.0',
-                                  '-p', 'expected_robots:=2'],
-                                 stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    agent, log = start_agent_0(tmp_path, domain, 'expected_robots:=2')
     try:
         assert wait_for_line(log, 'waiting for odometry')
         with Probe(domain) as probe:
