@@ -9,16 +9,18 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+from coverage_agents import avoidance
 from coverage_agents.config import AgentConfig
 from coverage_agents.control import (
     KinematicCommand,
     clamp,
     computed_torque,
     heading_rate,
+    holds,
     kinematic_law,
-    repulsion_gradient,
+    velocity_reference,
 )
 from coverage_agents.geometry import Cell, Point, voronoi_cell
 from coverage_agents.integration import CellMoments, cell_moments
@@ -69,10 +71,12 @@ class AgentCore:
     def __init__(self, config: AgentConfig) -> None:
         self.config = config
         self._previous: tuple[float, float, float] | None = None  # v_d, w_d, theta_d
+        self._holding = False   # standing within the goal tolerance
 
     def reset(self) -> None:
         """Forget the finite-difference memory (after a restart or a long gap)."""
         self._previous = None
+        self._holding = False
 
     def visible(self, own: RobotState, others: Sequence[RobotState],
                 now: float) -> list[RobotState]:
@@ -114,33 +118,37 @@ class AgentCore:
         else:
             # An empty cell: outside the domain (go back in) or squeezed out (stay put).
             target = cfg.domain.project((own.x, own.y))
-        gradient: tuple[float, float] = (0.0, 0.0)
-        repulsing = 0
-        if cfg.avoidance:
-            near = [s for s in neighbours
-                    if math.hypot(s.x - own.x, s.y - own.y) <= cfg.detection_radius]
-            gx, gy, repulsing = repulsion_gradient(
-                (own.x, own.y), [(s.x, s.y) for s in near], cfg.radius, cfg.repulsion_radius,
-                cfg.repulsion_gradient_max, own.robot_id, [s.robot_id for s in near])
-            gradient = (gx, gy)
         dt = cfg.period
-        command = kinematic_law(own.x, own.y, own.theta, target, cfg.k_v, cfg.k_w, gradient)
+        # Avoidance hook (coverage_agents/avoidance.py): the potential enters the errors.
+        others_xy = [(s.x, s.y) for s in neighbours]
+        gx = gy = 0.0
+        repulsing = 0
+        if cfg.avoidance == 'potential':
+            gx, gy, repulsing = avoidance.potential((own.x, own.y), target, others_xy,
+                                                    own.robot_id,
+                                                    [s.robot_id for s in neighbours], cfg)
+        command = kinematic_law(own.x, own.y, own.theta, target, cfg.k_v, cfg.k_w, (gx, gy),
+                                reversing=cfg.reversing_heading,
+                                heading_radius=cfg.heading_radius)
         if cfg.heading_feedforward and command.rho > 0.0:
             rate = heading_rate(command.theta_d,
                                 self._previous[2] if self._previous else None, dt)
-            command = KinematicCommand(v=command.v, w=command.w + rate, rho=command.rho,
-                                       e_theta=command.e_theta, theta_d=command.theta_d)
+            command = replace(command, w=command.w + rate)
+        self._holding = holds(command.rho, self._holding, cfg.goal_tolerance)
+        if self._holding:
+            command = replace(command, v=0.0, w=0.0)
         v_d = clamp(command.v, cfg.v_max)
         w_d = clamp(command.w, cfg.w_max)
-        command = KinematicCommand(v=v_d, w=w_d, rho=command.rho, e_theta=command.e_theta,
-                                   theta_d=command.theta_d)
-        if self._previous is None:
-            dv_d = dw_d = 0.0
-        else:
-            dv_d = (v_d - self._previous[0]) / dt
-            dw_d = (w_d - self._previous[1]) / dt
+        # Avoidance hook: the barrier mode filters the desired speed.
+        if cfg.avoidance == 'barrier':
+            safe = avoidance.barrier((own.x, own.y), own.theta, others_xy, v_d, cfg)
+            v_d, repulsing = safe.v, safe.active
+        command = replace(command, v=v_d, w=w_d)
+        ref_v, ref_w, dv_d, dw_d = velocity_reference(
+            self._previous[:2] if self._previous else None, (v_d, w_d), (own.v, own.w), dt,
+            ramp=cfg.velocity_reference == 'ramp')
         self._previous = (v_d, w_d, command.theta_d)
-        tau_r, tau_l = computed_torque(cfg.model, own.v, own.w, v_d, w_d, dv_d, dw_d,
+        tau_r, tau_l = computed_torque(cfg.model, own.v, own.w, ref_v, ref_w, dv_d, dw_d,
                                        cfg.k_torque)
         tau_r = clamp(tau_r, cfg.torque_max)
         tau_l = clamp(tau_l, cfg.torque_max)

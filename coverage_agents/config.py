@@ -32,7 +32,23 @@ AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
     'k_w': (6.0, 'Angular gain k_w of (19) [1/s], > 0.'),
     'k_torque': (10.0, 'Velocity tracking gain K of (41) [1/s], > 0.'),
     'heading_feedforward': (False, 'Add the finite-difference d(theta_d)/dt of Remark 1.'),
-    'avoidance': (False, 'Use the collision avoidance law (26)-(32).'),
+    'avoidance': ('none', "Collision avoidance: none, potential (the paper's (26)-(32), with "
+                          'the domain edges as obstacles) or barrier (safety filter on v, '
+                          'coverage_agents/barrier.py).'),
+    'avoidance_step': ('implicit', 'Sampling of the potential mode: implicit (stable in the '
+                                   'stiff band, README) or explicit (as printed; chatters).'),
+    'barrier_gain': (5.0, 'gamma of the barrier mode, dh/dt >= -gamma h [1/s], > 0.'),
+    'barrier_margin': (0.01, 'Barrier mode: kept distance beyond contact (2r, or r from an '
+                             'edge) [m], >= 0.'),
+    'reversing_heading': (True, 'Steer the heading error modulo pi: v_d is bidirectional, a '
+                                'robot backs up instead of turning round (README).'),
+    'heading_radius': (0.05, 'Below this rho [m] w_d is scaled by rho / heading_radius (the '
+                             'heading to a goal mm away is noise); 0: unscaled (paper).'),
+    'goal_tolerance': (0.0, 'Stand still while the error rho of the law is below this [m] '
+                            '(resume above twice it); 0: never (the paper).'),
+    'velocity_reference': ('ramp', 'What (42) tracks: ramp (first-order hold of the commands, '
+                                   'exact slope) or difference (backward difference; '
+                                   'overshoots a jump of the command).'),
     'repulsion_radius': (0.0, 'R_r [m], 2r < R_r < R_d; 0 means 1.3 * 2r (DESIGN s5).'),
     'detection_radius': (0.0, 'R_d [m], > R_r; 0 means 3r (paper).'),
     'repulsion_gradient_max': (1.0e6, 'Saturation of each pair gradient of V_a [m], > 0: only '
@@ -74,7 +90,14 @@ class AgentConfig:
     k_w: float
     k_torque: float
     heading_feedforward: bool
-    avoidance: bool
+    avoidance: str
+    avoidance_step: str
+    barrier_gain: float
+    barrier_margin: float
+    reversing_heading: bool
+    heading_radius: float
+    goal_tolerance: float
+    velocity_reference: str
     repulsion_radius: float
     detection_radius: float
     repulsion_gradient_max: float
@@ -93,6 +116,32 @@ class AgentConfig:
     def period(self) -> float:
         """Control period [s]."""
         return 1.0 / self.control_rate
+
+
+#: The avoidance modes; a scenario's true/false mean potential/none.
+AVOIDANCE_MODES = ('none', 'potential', 'barrier')
+
+
+def avoidance_mode(value: Any) -> str:
+    """The avoidance mode named by ``value``: false/'none', true/'potential' or 'barrier'.
+
+    Raises ValueError starting with 'avoidance' for anything else.
+    """
+    if value is False:
+        return 'none'
+    if value is True:
+        return 'potential'
+    if isinstance(value, str) and value in AVOIDANCE_MODES:
+        return value
+    raise ValueError(f'avoidance must be false, true or one of {AVOIDANCE_MODES}, '
+                     f'got {value!r}')
+
+
+def _choice(params: Mapping[str, Any], name: str, choices: tuple[str, ...]) -> str:
+    value = params[name]
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f'{name} must be one of {choices}, got {value!r}')
+    return value
 
 
 def _num(params: Mapping[str, Any], name: str) -> float:
@@ -220,7 +269,7 @@ def agent_config(params: Mapping[str, Any]) -> AgentConfig:
     method = p['integration_method']
     if method not in METHODS:
         raise ValueError(f'integration_method must be one of {METHODS}, got {method!r}')
-    for flag in ('heading_feedforward', 'avoidance'):
+    for flag in ('heading_feedforward', 'reversing_heading'):
         if not isinstance(p[flag], bool):
             raise ValueError(f'{flag} must be true or false, got {p[flag]!r}')
     if not isinstance(p['frame_id'], str) or not p['frame_id']:
@@ -238,7 +287,14 @@ def agent_config(params: Mapping[str, Any]) -> AgentConfig:
     return AgentConfig(
         robot_id=robot_id, frame_id=p['frame_id'], radius=radius, model=model,
         k_v=_positive(p, 'k_v'), k_w=_positive(p, 'k_w'), k_torque=_positive(p, 'k_torque'),
-        heading_feedforward=p['heading_feedforward'], avoidance=p['avoidance'],
+        heading_feedforward=p['heading_feedforward'], avoidance=avoidance_mode(p['avoidance']),
+        avoidance_step=_choice(p, 'avoidance_step', ('implicit', 'explicit')),
+        barrier_gain=_positive(p, 'barrier_gain'),
+        barrier_margin=_non_negative(p, 'barrier_margin'),
+        reversing_heading=p['reversing_heading'],
+        heading_radius=_non_negative(p, 'heading_radius'),
+        goal_tolerance=_non_negative(p, 'goal_tolerance'),
+        velocity_reference=_choice(p, 'velocity_reference', ('ramp', 'difference')),
         repulsion_radius=repulsion, detection_radius=detection,
         repulsion_gradient_max=_positive(p, 'repulsion_gradient_max'),
         v_max=_non_negative(p, 'v_max'), w_max=_non_negative(p, 'w_max'),

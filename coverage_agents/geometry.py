@@ -116,15 +116,22 @@ class ConvexDomain:
         """Signed distance [m] from the point to the boundary: > 0 inside, < 0 outside
         (outside, the largest violation over the edges' lines, a lower bound of the distance).
         """
+        return min(e for e, _, _ in self.edge_distances(point))
+
+    def edge_distances(self, point: Sequence[float]) -> list[tuple[float, float, float]]:
+        """Per edge k (from vertex k to k + 1): (signed distance [m] of the point to the
+        edge's line, > 0 on the inner side; the inward unit normal nx, ny).
+        """
         x, y = float(point[0]), float(point[1])
         n = len(self.vertices)
-        best = math.inf
+        out = []
         for k in range(n):
             ax, ay = self.vertices[k]
             bx, by = self.vertices[(k + 1) % n]
-            ex, ey = bx - ax, by - ay
-            best = min(best, (ex * (y - ay) - ey * (x - ax)) / math.hypot(ex, ey))
-        return best
+            length = math.hypot(bx - ax, by - ay)
+            nx, ny = -(by - ay) / length, (bx - ax) / length
+            out.append(((x - ax) * nx + (y - ay) * ny, nx, ny))
+        return out
 
     def project(self, point: Sequence[float]) -> Point:
         """The point of the domain nearest to ``point`` (itself when inside)."""

@@ -52,7 +52,7 @@ class CaseResult:
     summaries: list[dict[str, Any]]
     delta: float
     radius: float
-    avoidance: bool
+    avoidance: str              # none, potential or barrier
     h_increases: list[int]      # ticks where H rose, per seed
     worst_final_error: list[float]
 
@@ -200,7 +200,7 @@ def claims(results: list[CaseResult]) -> str:
                          f'({exits} boundary exit(s) of a robot centre); the paper does not '
                          f'treat the boundary.')
             lines.append(text)
-    inc = {r.name: sum(r.h_increases) for r in results if not r.avoidance}
+    inc = {r.name: sum(r.h_increases) for r in results if r.avoidance == 'none'}
     if not inc:
         return '\n'.join(lines)
     lines.append(

@@ -20,6 +20,7 @@ from coverage_agents.config import (
     AGENT_PARAMETERS,
     AgentConfig,
     agent_config,
+    avoidance_mode,
     density_params_from_config,
 )
 from coverage_agents.density import Density, density_from_config
@@ -212,6 +213,10 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     _check_keys(controller, set(AGENT_PARAMETERS) - _CONTROLLER_FORBIDDEN, 'controller.')
     params: dict[str, Any] = {k: rp[k] for k in ROBOT_KEYS}  # model = plant unless overridden
     params.update(controller)
+    try:   # a scenario may say true/false; the agent's ROS parameter is the mode's name
+        params['avoidance'] = avoidance_mode(params.get('avoidance', 'none'))
+    except ValueError as exc:
+        raise ScenarioError(f'controller.{exc}') from None
     params['control_rate'] = rate
     params['domain_vertices'] = [float(c) for v in domain.vertices for c in v]
     params.update(density_params_from_config(density_cfg))

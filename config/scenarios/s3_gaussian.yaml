@@ -29,6 +29,7 @@ controller:             # agent parameters; the model defaults to the robot abov
   repulsion_radius: 0.338   # R_r = 1.3 * 2r (DESIGN s5: the paper's 1.3 r < 2r is a slip)
   detection_radius: 0.39    # R_d = 3r
   v_max: 0.2                # [m/s] speed bound, see README "Scenario 3 speed bound"
+  goal_tolerance: 0.005     # [m] stand still within 5 mm, see README "Avoidance in a sampled loop"
 simulator:
   mode: lockstep
   substeps: 10

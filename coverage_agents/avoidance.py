@@ -1,0 +1,55 @@
+"""The avoidance hook of a control step: the paper's potential or the barrier filter.
+
+:func:`potential` gives the repulsion (gradient and Hessian of V_a, with the domain edges as
+obstacles) that enters the errors (28)-(29); :func:`barrier` filters the desired forward speed
+(:mod:`coverage_agents.barrier`). Both see only the neighbours within the detection radius R_d.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from coverage_agents.barrier import BarrierResult, filter_speed, speed_constraints
+from coverage_agents.config import AgentConfig
+from coverage_agents.control import implicit_repulsion, repulsion, wall_repulsion
+
+
+def detected(position: Sequence[float], others: Sequence[Sequence[float]],
+             config: AgentConfig) -> list[int]:
+    """Indices of the ``others`` within the detection radius R_d of ``position``."""
+    px, py = float(position[0]), float(position[1])
+    return [k for k, q in enumerate(others)
+            if math.hypot(float(q[0]) - px, float(q[1]) - py) <= config.detection_radius]
+
+
+def potential(position: Sequence[float], target: Sequence[float],
+              others: Sequence[Sequence[float]], own_id: int, other_ids: Sequence[int],
+              config: AgentConfig) -> tuple[float, float, int]:
+    """The repulsion term (gx, gy) of (28)-(29) from V_a of the detected neighbours (26)-(27)
+    and of the domain edges, and how many terms act: explicit (as printed) or implicit
+    (:func:`~coverage_agents.control.implicit_repulsion`), as ``avoidance_step`` says.
+    """
+    near = detected(position, others, config)
+    xy = [others[k] for k in near]
+    ids = [other_ids[k] for k in near]
+    if config.avoidance_step == 'implicit':
+        return implicit_repulsion(position, target, xy, config.domain, config.radius,
+                                  config.repulsion_radius, config.repulsion_gradient_max,
+                                  config.k_v, config.period, own_id, ids)
+    rep = repulsion(position, xy, config.radius, config.repulsion_radius,
+                    config.repulsion_gradient_max, own_id, ids)
+    rep = rep + wall_repulsion(position, config.domain, config.radius,
+                               config.repulsion_radius, config.repulsion_gradient_max)
+    return rep.gx, rep.gy, rep.count
+
+
+def barrier(position: Sequence[float], theta: float, others: Sequence[Sequence[float]],
+            v_desired: float, config: AgentConfig) -> BarrierResult:
+    """The desired speed filtered by the barrier constraints of the detected neighbours and
+    of the domain edges (|v| <= v_max kept).
+    """
+    near = detected(position, others, config)
+    constraints = speed_constraints(position, theta, [others[k] for k in near], config.domain,
+                                    config.radius, config.barrier_margin, config.barrier_gain)
+    return filter_speed(v_desired, constraints, config.v_max)
