@@ -21,7 +21,14 @@ from rosbags.rosbag2 import Reader
 from coverage_agents.ros_math import from_stamp, quaternion_to_yaw
 from coverage_sim.bagtypes import coverage_typestore
 from coverage_sim.mcap_stream import StreamResult, iter_messages
-from coverage_sim.metrics import ContactCounter, converged_time, coverage_frame, finite_or_none
+from coverage_sim.metrics import (
+    ContactCounter,
+    MotionQuality,
+    converged_time,
+    coverage_frame,
+    finite_or_none,
+    motion_quality,
+)
 from coverage_sim.scenario import Scenario, load_scenario
 
 SCENARIO_TOPIC = '/coverage/scenario'
@@ -156,6 +163,8 @@ class Metrics:
     collisions: NDArray[np.int64]       # cumulative
     boundary_exits: int
     max_error_final: float
+    motion: MotionQuality
+    min_boundary_distance: float        # smallest distance of a robot centre to the edges [m]
 
 
 def compute_metrics(data: RunData, progress: bool = False) -> Metrics:
@@ -187,7 +196,10 @@ def compute_metrics(data: RunData, progress: bool = False) -> Metrics:
         sys.stderr.write('\n')
     return Metrics(t=data.t, H=np.array(hs), mse=np.array(mses), min_distance=np.array(dmins),
                    collisions=np.array(colls), boundary_exits=counter.boundary_exits,
-                   max_error_final=float(frame.errors.max()))
+                   max_error_final=float(frame.errors.max()),
+                   motion=motion_quality(data.t, data.states),
+                   min_boundary_distance=min(sc.domain.boundary_distance(p)
+                                             for p in data.states[:, :, :2].reshape(-1, 2)))
 
 
 def summary(data: RunData, metrics: Metrics, **extra: Any) -> dict[str, Any]:
@@ -208,21 +220,32 @@ def summary(data: RunData, metrics: Metrics, **extra: Any) -> dict[str, Any]:
         'min_pair_distance_m': finite_or_none(float(metrics.min_distance.min())),
         'collisions': int(metrics.collisions[-1]),
         'boundary_exits': metrics.boundary_exits,
+        'min_boundary_distance_m': metrics.min_boundary_distance,
         'max_error_final_m': metrics.max_error_final,
         'dropped_robots': ([] if data.live is None else
                            [int(i) for i in np.nonzero(~data.live.all(axis=0))[0]]),
         'ticks': int(len(metrics.t)),
+        'avoidance': data.scenario.agent(0).avoidance,
     }
+    out.update(metrics.motion.summary())
     out.update(extra)
     return out
 
 
 def write_metrics_csv(metrics: Metrics, path: Path) -> None:
-    """metrics.csv: t, H, MSE, min distance, collisions so far."""
+    """metrics.csv: t, H, MSE, min distance, collisions so far, and the motion per tick (the
+    means over the robots of |v| and |w|, the fraction of robots whose v changed sign, the
+    mean path driven so far).
+    """
+    m = metrics.motion
     rows = np.column_stack([metrics.t, metrics.H, metrics.mse, metrics.min_distance,
-                            metrics.collisions])
-    np.savetxt(path, rows, delimiter=',', header='t_s,H,mse_m2,min_distance_m,collisions',
-               comments='', fmt=['%.6f', '%.12e', '%.12e', '%.9f', '%d'])
+                            metrics.collisions, m.tick_abs_v, m.tick_abs_w,
+                            m.tick_sign_changes, m.tick_path_m])
+    np.savetxt(path, rows, delimiter=',',
+               header='t_s,H,mse_m2,min_distance_m,collisions,mean_abs_v_mps,mean_abs_w_radps,'
+                      'v_sign_change_fraction,mean_path_m',
+               comments='', fmt=['%.6f', '%.12e', '%.12e', '%.9f', '%d', '%.9e', '%.9e',
+                                 '%.4f', '%.9f'])
 
 
 def analyze(path: str | Path, out: str | Path | None = None, figures: bool = False,

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from coverage_sim.reproduce import CASES
 from coverage_sim.scenario import ScenarioError, load_scenario
 
 
@@ -34,7 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     ana.add_argument('--out', help='where to write summary.json, metrics.csv and figures/ '
                                    '(default: the run directory)')
     ana.add_argument('--no-figures', action='store_true', help='skip the figures')
-    rep = sub.add_parser('reproduce', help="the paper's six cases: figures, table, claims")
+    rep = sub.add_parser('reproduce', help="the paper's six cases and s3 in the barrier mode: "
+                                      'figures, tables, claims')
     rep.add_argument('--out', required=True, help='report directory')
     rep.add_argument('--seeds', type=int, default=1, help='seeds 1..K per case')
     rep.add_argument('--engine', choices=['ros', 'reference'], default='ros',
@@ -42,9 +44,8 @@ def _parser() -> argparse.ArgumentParser:
                           'one-process reference simulation (same trajectories, faster)')
     rep.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                      help='override a field in every case, e.g. --set duration=10')
-    rep.add_argument('--case', action='append', choices=[
-        's1_gaussian', 's1_bimodal', 's2_gaussian', 's2_bimodal', 's3_gaussian',
-        's3_bimodal'], help='only these cases (default: all six)')
+    rep.add_argument('--case', action='append', choices=CASES,
+                     help='only these cases (default: all; s3_*_barrier: the barrier mode)')
     rep.add_argument('--readme', help='also rewrite the generated section of this README')
     rep.add_argument('--reuse', action='store_true',
                      help='analyse earlier runs of the same scenarios in --out again instead '
@@ -108,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result, indent=2))
         return 0
     if args.command == 'reproduce':
-        from coverage_sim.reproduce import CASES, reproduce
+        from coverage_sim.reproduce import reproduce
         if args.seeds < 1:
             print('coverage: --seeds must be >= 1', file=sys.stderr)
             return 2

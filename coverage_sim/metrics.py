@@ -82,6 +82,75 @@ class ContactCounter:
         return new_c, new_e
 
 
+#: |v| [m/s] below which a speed has no sign for the sign-change count (rest, round-off).
+SIGN_SPEED = 1e-4
+
+
+@dataclass(frozen=True)
+class MotionQuality:
+    """How the robots move over the last half of a run, per robot (arrays of length n):
+    mean |v| [m/s], mean |w| [rad/s], the fraction of tick-to-tick steps where v changes
+    sign (both speeds above SIGN_SPEED), the path length driven [m]; the path in the last
+    5 s [m] and the largest |v| [m/s] and |w| [rad/s] over the whole run. Per tick (T,):
+    the means over the robots of |v| and |w|, the fraction of robots whose v changed sign at
+    that tick and the mean path driven so far [m].
+    """
+
+    mean_abs_v: NDArray[np.float64]
+    mean_abs_w: NDArray[np.float64]
+    sign_change_fraction: NDArray[np.float64]
+    path_m: NDArray[np.float64]
+    path_last_5s_m: NDArray[np.float64]
+    max_abs_v: float
+    max_abs_w: float
+    tick_abs_v: NDArray[np.float64]
+    tick_abs_w: NDArray[np.float64]
+    tick_sign_changes: NDArray[np.float64]
+    tick_path_m: NDArray[np.float64]
+
+    def summary(self) -> dict[str, object]:
+        """The summary.json keys: team means, worst robots and the per-robot lists."""
+        def floats(a: NDArray[np.float64]) -> list[float]:
+            return [float(x) for x in a]
+        return {
+            'mean_abs_v_last_half': float(self.mean_abs_v.mean()),
+            'mean_abs_w_last_half': float(self.mean_abs_w.mean()),
+            'v_sign_change_fraction_last_half': float(self.sign_change_fraction.mean()),
+            'path_last_half_m': float(self.path_m.mean()),
+            'path_last_5s_max_m': float(self.path_last_5s_m.max()),
+            'max_abs_v': self.max_abs_v,
+            'max_abs_w': self.max_abs_w,
+            'per_robot_last_half': {
+                'mean_abs_v': floats(self.mean_abs_v), 'mean_abs_w': floats(self.mean_abs_w),
+                'v_sign_change_fraction': floats(self.sign_change_fraction),
+                'path_m': floats(self.path_m)},
+        }
+
+
+def motion_quality(t: NDArray[np.float64], states: NDArray[np.float64]) -> MotionQuality:
+    """Motion quality of the (T, n, 5) states (x, y, theta, v, w) sampled at times t (T,)."""
+    states = np.asarray(states, dtype=float)
+    count = len(states)
+    v, w = states[:, :, 3], states[:, :, 4]
+    moving = np.abs(v) > SIGN_SPEED
+    flips = np.zeros(v.shape)
+    flips[1:] = (np.sign(v[1:]) != np.sign(v[:-1])) & moving[1:] & moving[:-1]
+    step = np.zeros(v.shape)
+    step[1:] = np.hypot(*np.diff(states[:, :, :2], axis=0).transpose(2, 0, 1))
+    half = count // 2
+    t = np.asarray(t, dtype=float)
+    last = np.zeros(count, dtype=bool)   # steps (k-1 -> k) within the last 5 s
+    last[1:] = t[:-1] >= t[-1] - 5.0 - 1e-9
+    flip_rate = flips[half + 1:].mean(axis=0) if count - half > 1 else np.zeros(v.shape[1])
+    return MotionQuality(
+        mean_abs_v=np.abs(v[half:]).mean(axis=0), mean_abs_w=np.abs(w[half:]).mean(axis=0),
+        sign_change_fraction=flip_rate, path_m=step[half + 1:].sum(axis=0),
+        path_last_5s_m=step[last].sum(axis=0), max_abs_v=float(np.abs(v).max()),
+        max_abs_w=float(np.abs(w).max()), tick_abs_v=np.abs(v).mean(axis=1),
+        tick_abs_w=np.abs(w).mean(axis=1), tick_sign_changes=flips.mean(axis=1),
+        tick_path_m=np.cumsum(step.mean(axis=1)))
+
+
 def converged_time(t: NDArray[np.float64], mse: NDArray[np.float64],
                    threshold: float = CONVERGED_MSE) -> float | None:
     """First time MSE < threshold, None if never."""

@@ -1,4 +1,6 @@
-"""``coverage reproduce``: the paper's six cases, their figures, one table and the claims.
+"""``coverage reproduce``: the paper's six cases (and scenario 3 again in the barrier mode),
+their figures, the tables (coverage, motion, the two avoidance modes side by side) and the
+claims.
 
 Each case (config/scenarios/s{1,2,3}_{gaussian,bimodal}.yaml) is run for seeds 1..K, by default
 as the ROS 2 graph in lockstep (``coverage run``), or with ``--engine reference`` by the
@@ -29,7 +31,10 @@ from coverage_sim.analysis import (
 from coverage_sim.metrics import CONVERGED_MSE
 from coverage_sim.scenario import Scenario, load_scenario
 
-CASES = ('s1_gaussian', 's1_bimodal', 's2_gaussian', 's2_bimodal', 's3_gaussian', 's3_bimodal')
+CASES = ('s1_gaussian', 's1_bimodal', 's2_gaussian', 's2_bimodal', 's3_gaussian', 's3_bimodal',
+         's3_gaussian_barrier', 's3_bimodal_barrier')
+#: Scenario 3 in the paper's potential mode and in the barrier mode (beyond the paper).
+S3_PAIRS = (('s3_gaussian', 's3_gaussian_barrier'), ('s3_bimodal', 's3_bimodal_barrier'))
 README_BEGIN = '<!-- reproduce:begin -->'
 README_END = '<!-- reproduce:end -->'
 
@@ -149,6 +154,57 @@ def table(results: list[CaseResult]) -> str:
     return '\n'.join(rows)
 
 
+def motion_table(results: list[CaseResult]) -> str:
+    """How the robots move over the last half of each case, in markdown (per robot, then the
+    mean over robots and seeds; the worst robot where it says so).
+    """
+    rows = ['| case | avoidance | mean abs v [m/s] | mean abs w [rad/s] | ticks where v changes '
+            'sign | path per robot, last half [m] | worst path in the last 5 s [m] | max abs v '
+            '[m/s] | boundary exits | min centre-edge distance [m] (r) |',
+            '|---|---|---|---|---|---|---|---|---|---|']
+    for r in results:
+        s = r.summaries
+        rows.append(
+            f'| {r.name} | {r.avoidance} '
+            f'| {_stat([x["mean_abs_v_last_half"] for x in s], ".2g")} '
+            f'| {_stat([x["mean_abs_w_last_half"] for x in s], ".2g")} '
+            f'| {_stat([100 * x["v_sign_change_fraction_last_half"] for x in s], ".2g")} % '
+            f'| {_stat([x["path_last_half_m"] for x in s], ".2g")} '
+            f'| {max(x["path_last_5s_max_m"] for x in s):.2g} '
+            f'| {max(x["max_abs_v"] for x in s):.3f} '
+            f'| {sum(x["boundary_exits"] for x in s)} '
+            f'| {min(x["min_boundary_distance_m"] for x in s):.3f} ({r.radius:.2f}) |')
+    return '\n'.join(rows)
+
+
+def side_by_side(results: list[CaseResult]) -> str:
+    """Scenario 3 in the potential and the barrier mode: one table row each, figures paired."""
+    by = {r.name: r for r in results}
+    pairs = [(by[a], by[b]) for a, b in S3_PAIRS if a in by and b in by]
+    if not pairs:
+        return ''
+    lines = ['| case | mode | final MSE [m²] | collisions | boundary exits | max final error [m] '
+             '(δ) | mean abs w, last half [rad/s] | worst path in the last 5 s [m] |',
+             '|---|---|---|---|---|---|---|---|']
+    for pair in pairs:
+        for r in pair:
+            s = r.summaries
+            lines.append(
+                f'| {pair[0].name} | {r.avoidance} | {_stat([x["mse_final"] for x in s], ".2e")} '
+                f'| {sum(x["collisions"] for x in s)} | {sum(x["boundary_exits"] for x in s)} '
+                f'| {max(r.worst_final_error):.3f} ({r.delta:.3f}) '
+                f'| {_stat([x["mean_abs_w_last_half"] for x in s], ".2g")} '
+                f'| {max(x["path_last_5s_max_m"] for x in s):.2g} |')
+    lines.append('')
+    for a, b in pairs:
+        lines.append(f'| {a.name}: potential (paper) | {b.name}: barrier |\n|---|---|\n'
+                     f'| ![{a.name}]({a.name}/figures/panels.png) '
+                     f'| ![{b.name}]({b.name}/figures/panels.png) |\n'
+                     f'| ![{a.name} velocities]({a.name}/figures/torques_velocities.png) '
+                     f'| ![{b.name} velocities]({b.name}/figures/torques_velocities.png) |\n')
+    return '\n'.join(lines)
+
+
 def claims(results: list[CaseResult]) -> str:
     """Each of the paper's Sect. 5 claims, checked on the data, in words."""
     by = {r.name: r for r in results}
@@ -179,8 +235,9 @@ def claims(results: list[CaseResult]) -> str:
             lines.append(f'- **S2 {ex}** (r = 0.13, no avoidance): {sum(coll)} contact events '
                          f'over {seeds(r)} seed(s) (per seed {min(coll)}..{max(coll)}): '
                          f'{verdict}.')
-    for ex in ('gaussian', 'bimodal'):
-        r = by.get(f's3_{ex}')
+    for ex, suffix in (('gaussian', ''), ('bimodal', ''), ('gaussian', '_barrier'),
+                       ('bimodal', '_barrier')):
+        r = by.get(f's3_{ex}{suffix}')
         if r:
             coll = sum(x['collisions'] for x in r.summaries)
             dmin = min(x['min_pair_distance_m'] for x in r.summaries)
@@ -189,16 +246,15 @@ def claims(results: list[CaseResult]) -> str:
             exits = sum(x['boundary_exits'] for x in r.summaries)
             residual = ('non-zero, as the paper says' if min(mses) > CONVERGED_MSE else
                         '**below 1e-4 m² in some run, unlike the paper**')
-            text = (f'- **S3 {ex}** (r = 0.13, avoidance): {coll} collision(s) over {seeds(r)} '
+            mode = 'barrier filter, beyond the paper' if suffix else 'avoidance'
+            text = (f'- **S3 {ex}** (r = 0.13, {mode}): {coll} collision(s) over {seeds(r)} '
                     f'seed(s) ({"agrees" if coll == 0 else "**disagrees**"}), smallest '
                     f'distance {dmin:.4f} m = {dmin / (2 * r.radius):.3f} × 2r; MSE settles at '
                     f"{min(mses):.2e}..{max(mses):.2e} m² ({residual}); every robot's final "
                     f'error below δ = {r.delta:.3f} m: {"yes" if below else "**no**"} (worst '
                     f'{max(r.worst_final_error):.3f} m).')
-            if exits:
-                text += (f' Not in the paper: the repulsion pushes robots across the boundary '
-                         f'({exits} boundary exit(s) of a robot centre); the paper does not '
-                         f'treat the boundary.')
+            text += (f' Boundary (not treated by the paper; here the edges take part in the '
+                     f'avoidance): {exits} exit(s) of a robot centre.')
             lines.append(text)
     inc = {r.name: sum(r.h_increases) for r in results if r.avoidance == 'none'}
     if not inc:
@@ -230,7 +286,10 @@ def reproduce(out: Path, seeds: int = 1, engine: str = 'ros',
             f'Generated by `{command}`; seeds 1..{seeds}; engine `{engine}` '
             f'({"the ROS 2 graph, lockstep" if engine == "ros" else "reference simulation"}). '
             f'Values are mean ± standard deviation over the seeds.\n',
-            table(results), "\n## The paper's claims, checked on these runs\n",
+            table(results), '\n## Motion over the last half of the run\n',
+            motion_table(results),
+            "\n## Scenario 3: the paper's potential and the barrier mode side by side\n",
+            side_by_side(results), "\n## The paper's claims, checked on these runs\n",
             claims(results), '\n## Figures (seed 1)\n']
     for r in results:
         body.append(f'### {r.name}\n\n![{r.name}]({r.name}/figures/panels.png)\n')
@@ -243,6 +302,14 @@ def reproduce(out: Path, seeds: int = 1, engine: str = 'ros',
     return report
 
 
+def _html_cell(text: str) -> str:
+    """A table cell in HTML: an image for a markdown image, else the escaped text."""
+    import html
+    if text.startswith('![') and text.endswith(')'):
+        return f'<img src="{html.escape(text[text.index("(") + 1:-1])}" width="450">'
+    return html.escape(text)
+
+
 def _html(report: Path) -> None:
     """A plain HTML copy of the report (tables and images), no extra dependency."""
     import html
@@ -251,7 +318,7 @@ def _html(report: Path) -> None:
     in_table = False
     for line in lines:
         if line.startswith('|'):
-            cells = [html.escape(c.strip()) for c in line.strip('|').split('|')]
+            cells = [_html_cell(c.strip()) for c in line.strip('|').split('|')]
             if set(''.join(cells)) <= {'-'}:
                 continue
             if not in_table:
@@ -288,7 +355,7 @@ def update_readme(readme: Path, out: Path, results: list[CaseResult], command: s
         f'Generated by `{command} --readme README.md` (do not edit by hand).\n',
         '![Scenario 3, bimodal density: (a) start, (b) density, (c) trajectories and final '
         'cells, (d) MSE](docs/s3_bimodal_panels.png)\n',
-        table(results), '', claims(results), README_END])
+        table(results), '', motion_table(results), '', claims(results), README_END])
     text = readme.read_text()
     if README_BEGIN in text and README_END in text:
         a = text.index(README_BEGIN)

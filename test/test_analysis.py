@@ -52,7 +52,7 @@ def test_coverage_analyze_writes_summary_metrics_and_figures(recorded, tmp_path)
                           str(out)], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     rows = np.loadtxt(out / 'metrics.csv', delimiter=',', skiprows=1)
-    assert rows.shape == (121, 5)
+    assert rows.shape == (121, 9)
     assert (out / 'metrics.csv').read_text().startswith('t_s,H,mse_m2,min_distance_m,')
     for name in ('panels', 'a_initial', 'b_density', 'c_trajectories', 'd_mse', 'H',
                  'min_distance', 'torques_velocities'):
