@@ -34,6 +34,10 @@ from dataclasses import dataclass
 from coverage_agents.geometry import ConvexDomain
 
 
+#: |a| below which a constraint a v >= b does not involve the speed (round-off of a cosine).
+PARALLEL = 1e-9
+
+
 @dataclass(frozen=True)
 class BarrierResult:
     """The filtered speed, the interval the constraints allow, how many were active (bounding
@@ -77,14 +81,15 @@ def filter_speed(v_desired: float, constraints: Sequence[tuple[float, float, flo
                  v_max: float = 0.0) -> BarrierResult:
     """The speed nearest ``v_desired`` (first limited to |v| <= ``v_max`` when > 0) with
     a v >= b for every constraint (a, b, h). A constraint with a = 0 and b > 0 can not be met
-    by v and is left out (only turning helps it). Conflicting constraints give the middle of
+    by v and is left out (only turning helps it); so is one with |a| <= PARALLEL (a heading
+    perpendicular to the constraint up to round-off). Conflicting constraints give the middle of
     the conflict, still limited to |v| <= v_max. Never raises on finite input.
     """
     lower, upper = -math.inf, math.inf
     for a, b, _ in constraints:
-        if a > 0.0:
+        if a > PARALLEL:
             lower = max(lower, b / a)
-        elif a < 0.0:
+        elif a < -PARALLEL:
             upper = min(upper, b / a)
     v = v_desired
     if v_max > 0.0:
@@ -95,7 +100,7 @@ def filter_speed(v_desired: float, constraints: Sequence[tuple[float, float, flo
         v = 0.5 * (lower + upper)
     if v_max > 0.0:
         v = max(-v_max, min(v_max, v))
-    active = sum(1 for a, b, _ in constraints if a != 0.0 and a * v_desired < b)
+    active = sum(1 for a, b, _ in constraints if abs(a) > PARALLEL and a * v_desired < b)
     h_min = min((h for _, _, h in constraints), default=math.inf)
     return BarrierResult(v=v, lower=lower, upper=upper, active=active,
                          constraints=len(constraints), min_barrier=h_min)

@@ -42,7 +42,7 @@ AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
                              'edge) [m], >= 0.'),
     'reversing_heading': (True, 'Steer the heading error modulo pi: v_d is bidirectional, a '
                                 'robot backs up instead of turning round (README).'),
-    'heading_radius': (0.05, 'Below this rho [m] w_d is scaled by rho / heading_radius (the '
+    'heading_radius': (0.01, 'Below this rho [m] w_d is scaled by rho / heading_radius (the '
                              'heading to a goal mm away is noise); 0: unscaled (paper).'),
     'goal_tolerance': (0.0, 'Stand still while the error rho of the law is below this [m] '
                             '(resume above twice it); 0: never (the paper).'),

@@ -9,6 +9,7 @@ from coverage_agents.agent_core import AgentCore, RobotState
 from coverage_agents.config import agent_config
 from coverage_agents.control import computed_torque, kinematic_law, repulsion_gradient
 from coverage_agents.dynamics import DriveModel
+from coverage_sim.metrics import converged_time, coverage_frame, motion_quality
 from coverage_sim.plant import Plant, pairwise_min_distance
 from coverage_sim.reference import simulate
 from coverage_sim.scenario import load_scenario
@@ -66,17 +67,38 @@ def test_velocity_error_decays_at_rate_K_on_a_matched_plant(dt, friction, tol):
                                                            rel=0.02)
 
 
-@pytest.mark.parametrize('name', ['s3_gaussian', 's3_bimodal'])
-def test_avoidance_keeps_robots_apart_and_the_error_bounded(name):
+@pytest.mark.parametrize('name', ['s3_gaussian', 's3_bimodal', 's3_gaussian_barrier',
+                                  's3_bimodal_barrier'])
+def test_avoidance_keeps_robots_apart_inside_and_the_error_bounded_and_settles(name):
     sc = load_scenario(f'config/scenarios/{name}.yaml')
     res = simulate(sc, metrics_every=20)
     cfg = sc.agent(0)
     dmin = min(pairwise_min_distance(s[:, :2]) for s in res.states)
     assert dmin > 2 * sc.radius
-    assert res.collisions == 0
+    assert res.collisions == 0 and res.boundary_exits == 0
+    edge = min(sc.domain.boundary_distance(p) for s in res.states for p in s[:, :2])
+    assert edge > sc.radius     # the bodies stay in the arena
     delta = sc.radius + cfg.repulsion_radius / 2   # Remark 2
     assert res.max_error_final < delta
     assert res.mse[-1] > 1e-4   # the trade-off: a non-zero residual error
+    motion = motion_quality(res.t, res.states)   # settled, within the speed bound
+    assert motion.mean_abs_w.max() <= 0.1 and motion.path_last_5s_m.max() <= 0.01
+    assert motion.max_abs_v <= 1.05 * cfg.v_max
+
+
+@pytest.mark.parametrize('name', ['s1_gaussian', 's1_bimodal'])
+def test_near_the_centroid_the_heading_does_not_spin(name):
+    # The paper's heading law spun robots at 10-20 rad/s as rho -> 0 (the direction to a
+    # centroid millimetres away turns over); now |w| <= 3 rad/s within 1 cm of the centroid.
+    sc = load_scenario(f'config/scenarios/{name}.yaml', ['duration=6'])
+    res = simulate(sc, metrics_every=5)
+    errors = np.array([np.hypot(*(s[:, :2] - coverage_frame(s[:, :2], sc.domain,
+                                                             sc.density).centroids).T)
+                       for s in res.states[::2]])
+    w = np.abs(res.states[::2, :, 4])
+    assert (errors < 0.01).sum() > 100
+    assert w[errors < 0.01].max() <= 3.0
+    assert converged_time(res.t, res.mse) <= 4.0
 
 
 def test_repulsion_is_saturated_in_contact_never_zero_or_nan():

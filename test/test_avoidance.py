@@ -1,0 +1,182 @@
+"""The potential mode in a sampled loop, the edges as obstacles, the heading and velocity
+reference corrections, the avoidance modes' configuration and the motion metrics (no ROS).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from coverage_agents.config import agent_config, avoidance_mode
+from coverage_agents.control import (
+    computed_torque,
+    half_turn,
+    holds,
+    implicit_repulsion,
+    kinematic_law,
+    repulsion,
+    velocity_reference,
+    wall_repulsion,
+)
+from coverage_agents.dynamics import DriveModel
+from coverage_agents.geometry import ConvexDomain
+from coverage_sim.metrics import motion_quality
+from coverage_sim.plant import Plant
+from coverage_sim.reference import simulate
+from coverage_sim.scenario import ScenarioError, load_scenario
+
+R, RR, GMAX = 0.13, 0.338, 1e6
+SQUARE = ConvexDomain.rectangle(2.0, 2.0)
+
+
+def test_the_hessian_of_V_a_matches_a_finite_difference_of_its_gradient():
+    others = [(0.30, 0.05), (-0.1, 0.28)]
+    p, eps = (0.0, 0.0), 1e-7
+    rep = repulsion(p, others, R, RR, GMAX)
+    gxp = repulsion((eps, 0.0), others, R, RR, GMAX)
+    gxm = repulsion((-eps, 0.0), others, R, RR, GMAX)
+    gyp = repulsion((0.0, eps), others, R, RR, GMAX)
+    gym = repulsion((0.0, -eps), others, R, RR, GMAX)
+    assert rep.count == 2
+    assert rep.hxx == pytest.approx((gxp.gx - gxm.gx) / (2 * eps), rel=1e-5)
+    assert rep.hxy == pytest.approx((gyp.gx - gym.gx) / (2 * eps), rel=1e-5)
+    assert rep.hxy == pytest.approx((gxp.gy - gxm.gy) / (2 * eps), rel=1e-5)
+    assert rep.hyy == pytest.approx((gyp.gy - gym.gy) / (2 * eps), rel=1e-5)
+
+
+def test_an_edge_repels_like_the_mirror_image_of_the_robot():
+    # centre 0.15 m from the left edge: the mirror image is 0.30 m away, inside the band
+    wall = wall_repulsion((0.15, 1.0), SQUARE, R, RR, GMAX)
+    mirror = repulsion((0.15, 1.0), [(-0.15, 1.0)], R, RR, GMAX)
+    assert wall.gx == pytest.approx(mirror.gx) and wall.gx < 0   # descending it: inward
+    assert wall.gy == pytest.approx(0.0, abs=1e-12) and wall.count == 1
+    assert wall_repulsion((RR / 2 + 1e-6, 1.0), SQUARE, R, RR, GMAX).count == 0
+    outside = wall_repulsion((-0.05, 1.0), SQUARE, R, RR, GMAX)
+    assert outside.gx == -GMAX and math.isinf(outside.value)
+
+
+@pytest.mark.parametrize('position', [(1.0, 1.0), (1.05, 1.1), (0.17, 1.0)])
+def test_the_implicit_term_solves_its_step_and_tends_to_the_explicit_gradient(position):
+    target, others = (0.9, 1.2), [(1.0 + 0.30, 1.0), (1.0, 1.0 - 0.31)]
+    k_v, dt = 3.0, 0.05
+    gx, gy, count = implicit_repulsion(position, target, others, SQUARE, R, RR, GMAX, k_v, dt)
+    delta = np.array([-(gx + position[0] - target[0]), -(gy + position[1] - target[1])])
+    delta *= k_v * dt
+    # stationarity of the step: delta / (k_v dt) + (p - C) + grad V_a(shifted) = 0
+    shifted = repulsion(position + 2 * delta, others, R, RR, GMAX)
+    shifted = shifted + wall_repulsion(position + delta, SQUARE, R, RR, GMAX)
+    residual = delta / (k_v * dt) + np.subtract(position, target) + (shifted.gx, shifted.gy)
+    assert np.hypot(*residual) < 1e-6 * max(1.0, math.hypot(shifted.gx, shifted.gy))
+    assert math.isfinite(shifted.value)   # the step never lands in contact
+    explicit = repulsion(position, others, R, RR, GMAX) + wall_repulsion(position, SQUARE, R,
+                                                                        RR, GMAX)
+    if explicit.count:
+        tiny = implicit_repulsion(position, target, others, SQUARE, R, RR, GMAX, k_v, 1e-12)
+        assert tiny[0] == pytest.approx(explicit.gx, rel=1e-4, abs=1e-9)
+        assert tiny[1] == pytest.approx(explicit.gy, rel=1e-4, abs=1e-9)
+        # in the stiff band the implicit term is far smaller than the explicit one
+        assert math.hypot(gx, gy) < math.hypot(explicit.gx, explicit.gy)
+
+
+def test_nothing_in_reach_gives_no_implicit_term():
+    assert implicit_repulsion((1.0, 1.0), (1.1, 1.0), [], SQUARE, R, RR, GMAX, 3.0,
+                              0.05) == (0.0, 0.0, 0)
+
+
+def test_a_reversing_heading_backs_up_instead_of_turning_round():
+    behind = kinematic_law(0.0, 0.0, math.pi, (1.0, 0.0), 3.0, 6.0, reversing=True)
+    assert behind.v == pytest.approx(-3.0) and behind.w == pytest.approx(0.0, abs=1e-12)
+    as_printed = kinematic_law(0.0, 0.0, math.pi - 0.1, (1.0, 0.0), 3.0, 6.0)
+    assert abs(as_printed.w) > 18    # the paper's w_d turns the robot round
+    assert half_turn(math.pi - 0.1) == pytest.approx(-0.1)
+    assert half_turn(-math.pi / 2) == pytest.approx(math.pi / 2)
+
+
+def test_near_the_goal_the_heading_rate_is_scaled_down():
+    near = kinematic_law(0.0, 0.0, math.pi / 2, (0.004, 0.0), 3.0, 6.0, reversing=True,
+                         heading_radius=0.05)
+    far = kinematic_law(0.0, 0.0, math.pi / 2, (0.4, 0.0), 3.0, 6.0, reversing=True,
+                        heading_radius=0.05)
+    assert abs(near.w) == pytest.approx(abs(far.w) * 0.004 / 0.05)
+    assert near.v == pytest.approx(3.0 * 0.004 * math.cos(near.e_theta))
+
+
+def test_holding_within_the_goal_tolerance_has_hysteresis():
+    assert not holds(0.004, False, 0.0)
+    assert holds(0.004, False, 0.005) and not holds(0.006, False, 0.005)
+    assert holds(0.009, True, 0.005) and not holds(0.011, True, 0.005)
+
+
+@pytest.mark.parametrize('ramp', [True, False])
+def test_a_jump_of_the_command_overshoots_only_with_the_backward_difference(ramp):
+    model = DriveModel(mass=1.0, inertia=0.5, wheel_radius=0.03, half_wheelbase=0.11)
+    plant = Plant([model], np.zeros((1, 5)), substeps=10)
+    dt, previous, speeds = 0.05, None, []
+    commands = [0.2] * 10 + [-0.2] * 10     # a command that flips, as a saturated law does
+    for v_d in commands:
+        v, w = plant.state[0, 3], plant.state[0, 4]
+        ref_v, ref_w, dv, dw = velocity_reference(previous, (v_d, 0.0), (v, w), dt, ramp)
+        previous = (v_d, 0.0)
+        plant.step(np.array([computed_torque(model, v, w, ref_v, ref_w, dv, dw, 10.0)]), dt)
+        speeds.append(plant.state[0, 3])
+    if ramp:   # a matched plant follows the command one tick late, never beyond it
+        assert np.allclose(speeds, commands, atol=1e-9)
+    else:
+        assert max(abs(s) for s in speeds) > 0.35
+
+
+def test_avoidance_modes_are_named_and_bad_ones_rejected():
+    assert avoidance_mode(False) == 'none' and avoidance_mode(True) == 'potential'
+    assert agent_config({'avoidance': 'barrier'}).avoidance == 'barrier'
+    with pytest.raises(ValueError, match='avoidance'):
+        agent_config({'avoidance': 'yes'})
+    with pytest.raises(ValueError, match='avoidance_step'):
+        agent_config({'avoidance_step': 'backward'})
+    assert load_scenario('config/scenarios/s3_gaussian.yaml').agent_parameters[
+        'avoidance'] == 'potential'
+    with pytest.raises(ScenarioError, match='controller.avoidance'):
+        load_scenario('config/scenarios/s3_gaussian.yaml', ['controller.avoidance=maybe'])
+
+
+def test_motion_quality_counts_sign_changes_paths_and_ignores_rest():
+    t = np.arange(11) * 0.5
+    states = np.zeros((11, 2, 5))
+    states[:, 0, 3] = [0.1, -0.1] * 5 + [0.1]          # robot 0 flips every tick
+    states[:, 0, 0] = np.arange(11) * 0.01               # and drives 1 cm per tick
+    states[:, 1, 3] = [1e-9, -1e-9] * 5 + [1e-9]         # robot 1 at rest: round-off only
+    m = motion_quality(t, states)
+    assert m.sign_change_fraction[0] == 1.0 and m.sign_change_fraction[1] == 0.0
+    assert m.path_m[0] == pytest.approx(0.05) and m.path_m[1] == 0.0
+    assert m.path_last_5s_m[0] == pytest.approx(0.10)
+    assert m.mean_abs_v[0] == pytest.approx(0.1) and m.max_abs_v == pytest.approx(0.1)
+    assert m.summary()['v_sign_change_fraction_last_half'] == 0.5
+
+
+def _crowd(avoidance, step='implicit'):
+    """Six robots of r = 0.13 crowding one Gaussian in a 1.2 m square: pairs press together
+    and against the edges.
+    """
+    raw = {'duration': 12.0, 'control_rate': 20.0, 'seed': 4,
+           'domain': {'vertices': [[0, 0], [1.2, 0], [1.2, 1.2], [0, 1.2]]},
+           'density': {'type': 'gaussian_mixture',
+                       'components': [{'mean': [0.6, 0.6], 'sigma': 0.15}]},
+           'robots': {'count': 6}, 'robot': {'radius': R},
+           'controller': {'avoidance': avoidance, 'avoidance_step': step,
+                          'repulsion_radius': RR, 'detection_radius': 0.39, 'v_max': 0.2,
+                          'goal_tolerance': 0.005}}
+    sc = load_scenario(raw)
+    return sc, simulate(sc, metrics_every=40)
+
+
+def test_the_explicit_potential_chatters_where_the_implicit_one_settles():
+    sc, explicit = _crowd('potential', 'explicit')
+    m = motion_quality(explicit.t, explicit.states)
+    assert m.sign_change_fraction.mean() > 0.1
+    for mode in ('potential', 'barrier'):
+        sc, res = _crowd(mode)
+        m = motion_quality(res.t, res.states)
+        assert res.collisions == 0 and res.boundary_exits == 0, mode
+        assert m.mean_abs_w.mean() <= 0.1 and m.path_last_5s_m.max() <= 0.01, mode
+        assert m.max_abs_v <= 0.2 * 1.05, mode
+        edge = min(sc.domain.boundary_distance(p) for s in res.states for p in s[:, :2])
+        assert edge > sc.radius, mode   # the body stays in the arena
