@@ -98,7 +98,7 @@ class CoverageAgent(Node):
         self.rejected = 0
         self.last_warning: dict[str, float] = {}
         self.last_published: tuple[float, float, float] | None = None
-        self.exit_code = 0
+        self.exit_code: int | None = None   # set: run_node ends the process with it
         self.torque_pub = self.create_publisher(WheelTorques, 'wheel_torques', RELIABLE)
         self.state_pub = self.create_publisher(AgentState, AGENT_STATES_TOPIC, LATCHED)
         self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, RELIABLE)
@@ -243,7 +243,6 @@ class CoverageAgent(Node):
             self.get_logger().error(f'no odometry for {self.odom_timeout:.1f} s: the simulator '
                                     f'(or the robot driver) is gone; exiting')
             self.exit_code = 3
-            raise SystemExit(3)
 
     # -- step -------------------------------------------------------------------------------
     def try_step(self, deadline_passed: bool = False) -> None:

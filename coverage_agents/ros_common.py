@@ -18,6 +18,8 @@ SCENARIO_TOPIC = '/coverage/scenario'
 SIM_STATUS_TOPIC = '/coverage/sim_status'
 #: The recorder says it has discovered every publisher it records (latched std_msgs/String).
 RECORDER_READY_TOPIC = '/coverage/recorder_ready'
+#: Wall seconds one spin_once of a node's loop waits at most for an event.
+SPIN_TIMEOUT = 0.5
 
 #: Commands and odometry: every message matters in lockstep.
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
@@ -58,20 +60,24 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
 
     ``factory()`` builds the node; a node that hosts others lists them in ``hosted_nodes``
     (the agent container) and they are spun by the same executor. Invalid parameters
-    (ValueError from ``factory``) give 2 with a message naming them; a node may end the
-    process by raising SystemExit(code); ``on_exit(node)`` runs before the nodes are destroyed
-    (the recorder closes its bag there).
+    (ValueError from ``factory``) give 2 with a message naming them. A node ends the process
+    by setting its ``exit_code`` attribute (an int; the loop checks it after every event) or
+    by raising SystemExit(code); ``on_exit(node)`` runs before the nodes are destroyed (the
+    recorder closes its bag there).
+
+    The executor is rclpy's EventsExecutor (C++): it costs 2.5x less CPU per received message
+    than the SingleThreadedExecutor (DESIGN s2; ``coverage bench`` table 4). Its blocking
+    ``spin()`` runs no timers and ignores SIGINT in rclpy 7.1.6, so it is driven by
+    ``spin_once`` in a loop, which runs steady-clock timers and ends on SIGINT/SIGTERM.
     """
     import sys
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
 
     rclpy.init(args=args)
-    # Not rclpy.experimental.EventsExecutor, though it costs 1.7-3x less CPU per reception
-    # (coverage bench, table 4): with it these nodes' steady-clock timers never fired and the
-    # processes ignored SIGINT (rclpy 7.1.6).
-    executor = SingleThreadedExecutor()
+    executor = EventsExecutor()
     nodes: list[Any] = []
     code = 0
     try:
@@ -79,7 +85,12 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
         nodes = [node, *getattr(node, 'hosted_nodes', [])]
         for n in nodes:
             executor.add_node(n)
-        executor.spin()
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+            requested = [n.exit_code for n in nodes if getattr(n, 'exit_code', None) is not None]
+            if requested:
+                code = int(requested[0])
+                break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:
@@ -88,9 +99,9 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     except SystemExit as exc:
         code = int(exc.code or 0)
     except Exception:  # noqa: BLE001 - rclpy's RCLError is not public; re-raised below
-        # SIGTERM/SIGINT can shut the context down while the executor builds its wait set;
-        # rclpy then raises RCLError instead of ExternalShutdownException. Anything else with
-        # a valid context is a real error.
+        # SIGTERM/SIGINT can shut the context down while the executor waits; rclpy then may
+        # raise RCLError instead of ExternalShutdownException. Anything else with a valid
+        # context is a real error.
         if rclpy.ok():
             raise
     finally:

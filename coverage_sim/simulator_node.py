@@ -122,6 +122,7 @@ class Simulator(Node):
         self.dropped: set[int] = set()
         self.rejected = 0
         self.started = False
+        self.exit_code: int | None = None   # set: run_node ends the process with it
         self.connected_at: float | None = None
         self.expect_recorder = bool(p['recorder'])
         self.agent_processes = int(p['agent_processes']) or n
@@ -301,7 +302,7 @@ class Simulator(Node):
             self.barrier_timer.reset()
         if self.duration > 0 and t >= self.duration - 1e-9:
             self.get_logger().info(f'reached {self.duration} s sim time: done')
-            raise SystemExit(0)
+            self.exit_code = 0
 
 
 def main(args: list[str] | None = None) -> int:
