@@ -22,6 +22,11 @@ from coverage_agents.control import (
 )
 from coverage_agents.geometry import Cell, Point, voronoi_cell
 from coverage_agents.integration import CellMoments, cell_moments
+from coverage_agents.validation import state_problem
+
+#: A step longer than this many control periods after the previous one does not
+#: difference the commands across the gap (the finite-difference memory is reset).
+MAX_GAP_PERIODS = 3.0
 
 
 @dataclass(frozen=True)
@@ -44,6 +49,24 @@ class RobotState:
         return all(math.isfinite(value) for value in
                    (self.x, self.y, self.theta, self.v, self.w, self.radius, self.stamp))
 
+    def predicted(self, now: float) -> RobotState:
+        """The state moved on to ``now`` along its own unicycle arc (constant v, w): what a
+        receiver knows of a robot from a state ``now - stamp`` seconds old. Itself when the
+        state is not older than ``now``.
+        """
+        age = now - self.stamp
+        if not age > 0.0:
+            return self
+        heading = self.theta + self.w * age
+        if abs(self.w * age) < 1e-9:
+            dx = self.v * age * math.cos(self.theta + 0.5 * self.w * age)
+            dy = self.v * age * math.sin(self.theta + 0.5 * self.w * age)
+        else:
+            dx = self.v / self.w * (math.sin(heading) - math.sin(self.theta))
+            dy = -self.v / self.w * (math.cos(heading) - math.cos(self.theta))
+        return RobotState(self.robot_id, self.x + dx, self.y + dy, heading, self.v, self.w,
+                          self.radius, now)
+
 
 @dataclass(frozen=True)
 class StepResult:
@@ -59,6 +82,7 @@ class StepResult:
     neighbour_count: int
     repulsing: int
     compute_time: float        # [s] wall clock
+    braking: str = ''          # why the step brakes instead of covering ('' when it covers)
 
 
 class AgentCore:
@@ -76,16 +100,18 @@ class AgentCore:
 
     def visible(self, own: RobotState, others: Sequence[RobotState],
                 now: float) -> list[RobotState]:
-        """The neighbour states this robot may use at ``now``: other ids, finite, not older
-        than the staleness bound, within the communication range.
+        """The neighbour states this robot may use at ``now``: other ids, states a robot can
+        have (:func:`state_problem`), not older than the staleness bound, predicted to ``now``
+        (:meth:`RobotState.predicted`), within the communication range.
         """
         cfg = self.config
         out = []
         for s in others:
-            if s.robot_id == own.robot_id or not s.is_finite():
+            if s.robot_id == own.robot_id or not math.isfinite(s.stamp) or \
+                    now - s.stamp > cfg.staleness or \
+                    state_problem(cfg.bounds, s.x, s.y, s.theta, s.v, s.w, s.radius):
                 continue
-            if now - s.stamp > cfg.staleness:
-                continue
+            s = s.predicted(now)
             if math.hypot(s.x - own.x, s.y - own.y) > cfg.comm_range:
                 continue
             out.append(s)
@@ -93,15 +119,30 @@ class AgentCore:
         return out
 
     def step(self, own: RobotState, others: Sequence[RobotState],
-             now: float | None = None) -> StepResult:
+             now: float | None = None, dt: float | None = None) -> StepResult:
         """One control step for the robot in state ``own`` given the neighbour states it has.
 
         ``now`` [s] is the time of the step (default ``own.stamp``); neighbours are filtered
-        by :meth:`visible`. Returns the wheel torques and the diagnostics of the step.
+        and predicted by :meth:`visible`. ``dt`` [s] is the measured time since the previous
+        step (default the nominal period): the finite differences of Remark 1 and of the
+        commands use it, and after a gap longer than MAX_GAP_PERIODS periods (or a
+        non-positive one) they start afresh. Returns the wheel torques and the diagnostics.
+
+        Never raises on finite input: an own state no robot can have, or a computation that
+        fails, gives a braking step (:meth:`brake`) that says why.
         """
         start = time.perf_counter()
+        problem = state_problem(self.config.bounds, own.x, own.y, own.theta, own.v, own.w)
+        if problem:
+            return self.brake(own, f'own state: {problem}', start)
+        try:
+            return self._step(own, others, own.stamp if now is None else now, dt, start)
+        except (ArithmeticError, ValueError) as exc:
+            return self.brake(own, f'control step failed: {exc!r}', start)
+
+    def _step(self, own: RobotState, others: Sequence[RobotState], now: float,
+              dt: float | None, start: float) -> StepResult:
         cfg = self.config
-        now = own.stamp if now is None else now
         neighbours = self.visible(own, others, now)
         cell = voronoi_cell((own.x, own.y), [(s.x, s.y) for s in neighbours], cfg.domain,
                             robot_id=own.robot_id,
@@ -123,7 +164,9 @@ class AgentCore:
                 (own.x, own.y), [(s.x, s.y) for s in near], cfg.radius, cfg.repulsion_radius,
                 cfg.repulsion_gradient_max, own.robot_id, [s.robot_id for s in near])
             gradient = (gx, gy)
-        dt = cfg.period
+        dt = cfg.period if dt is None else dt
+        if not 0.0 < dt <= MAX_GAP_PERIODS * cfg.period:
+            self._previous = None   # no derivative across a gap (or a clock that went back)
         command = kinematic_law(own.x, own.y, own.theta, target, cfg.k_v, cfg.k_w, gradient)
         if cfg.heading_feedforward and command.rho > 0.0:
             rate = heading_rate(command.theta_d,
@@ -144,8 +187,38 @@ class AgentCore:
                                        cfg.k_torque)
         tau_r = clamp(tau_r, cfg.torque_max)
         tau_l = clamp(tau_l, cfg.torque_max)
+        if not (math.isfinite(tau_r) and math.isfinite(tau_l)):
+            raise ArithmeticError(f'non-finite torques ({tau_r}, {tau_l})')
         return StepResult(
             tau_right=tau_r, tau_left=tau_l, cell=cell, moments=moments, target=target,
             position_error=math.hypot(own.x - target[0], own.y - target[1]), command=command,
             neighbour_count=len(neighbours), repulsing=repulsing,
             compute_time=time.perf_counter() - start)
+
+    def brake(self, own: RobotState | None, reason: str,
+              start: float | None = None) -> StepResult:
+        """A step that stops the robot: the computed torque toward v = w = 0 (no
+        feed-forward), limited by ``torque_max``, from the measured velocities when they are
+        ones a robot can have, else zero torques. Forgets the finite-difference memory.
+        ``own`` None: nothing is known of the robot (zero torques).
+        """
+        start = time.perf_counter() if start is None else start
+        cfg = self.config
+        self._previous = None
+        tau_r = tau_l = 0.0
+        x = y = 0.0
+        if own is not None:
+            if math.isfinite(own.x) and math.isfinite(own.y):
+                x, y = own.x, own.y
+            if abs(own.v) <= cfg.bounds.max_speed and abs(own.w) <= cfg.bounds.max_yaw_rate:
+                tau_r, tau_l = computed_torque(cfg.model, own.v, own.w, 0.0, 0.0, 0.0, 0.0,
+                                               cfg.k_torque)
+                tau_r, tau_l = clamp(tau_r, cfg.torque_max), clamp(tau_l, cfg.torque_max)
+        return StepResult(
+            tau_right=tau_r, tau_left=tau_l,
+            cell=Cell(polygon=(), generator=(x, y), radius=0.0, exact=False, neighbours_used=0),
+            moments=CellMoments(mass=0.0, first_moment=(0.0, 0.0), centroid=None, cost=0.0),
+            target=(x, y), position_error=0.0,
+            command=KinematicCommand(v=0.0, w=0.0, rho=0.0, e_theta=0.0, theta_d=0.0),
+            neighbour_count=0, repulsing=0, compute_time=time.perf_counter() - start,
+            braking=reason)

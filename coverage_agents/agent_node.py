@@ -39,12 +39,17 @@ from coverage_agents.ros_common import (
 )
 from coverage_agents.ros_math import from_stamp as from_time
 from coverage_agents.ros_math import quaternion_to_yaw, tick_of
+from coverage_agents.validation import state_problem
+
+#: How far [s, sim time] an odometry stamp may lead the node's clock (/clock).
+FUTURE_TOLERANCE = 1.0
+#: How many of its own published states an agent remembers to recognise their echoes.
+OWN_ECHO_TICKS = 200
 
 EXTRA_PARAMETERS = {
     'expected_robots': (0, 'Team size: at tick 0 wait for robots 0..n-1 (0: only those heard).'),
     'neighbour_timeout': (1.0, 'Wall seconds to wait for the neighbours of a tick; 0: no wait.'),
     'odom_timeout': (10.0, 'Wall seconds without odometry after which the agent exits (3).'),
-    'max_speed_accepted': (100.0, 'States claiming |v| or |w| above this are rejected.'),
     'state_drop_probability': (0.0, 'Fault injection: fraction of received neighbour states '
                                     'dropped at random, in [0, 1).'),
     'state_delay': (0.0, 'Fault injection: wall seconds a received neighbour state is held '
@@ -78,7 +83,6 @@ class CoverageAgent(Node):
         self.expected = set(range(int(extra['expected_robots']))) - {self.robot_id}
         self.neighbour_timeout = float(extra['neighbour_timeout'])
         self.odom_timeout = float(extra['odom_timeout'])
-        self.max_speed = float(extra['max_speed_accepted'])
         self.drop_probability = float(extra['state_drop_probability'])
         self.delay = float(extra['state_delay'])
         if not 0.0 <= self.drop_probability < 1.0:
@@ -91,13 +95,17 @@ class CoverageAgent(Node):
         self.dropped_states = 0
         self.neighbours: dict[int, RobotState] = {}
         self.absent: set[int] = set()
-        self.pending: tuple[RobotState, int, float] | None = None
+        self.pending: tuple[RobotState, int, float, float] | None = None
         self.awaiting: set[int] | None = None   # robots still awaited for the pending tick
         self.last_odom_stamp = -math.inf
+        self.first_odom_stamp: float | None = None
+        # The states this agent published, by stamp: its own echoes, whenever they arrive,
+        # are not another robot claiming its id (bounded: the last OWN_ECHO_TICKS ticks).
+        self.own_published: collections.OrderedDict[float, tuple[float, float]] = \
+            collections.OrderedDict()
         self.last_odom_wall: float | None = None
         self.rejected = 0
         self.last_warning: dict[str, float] = {}
-        self.last_published: tuple[float, float, float] | None = None
         self.exit_code: int | None = None   # set: run_node ends the process with it
         self.torque_pub = self.create_publisher(WheelTorques, 'wheel_torques', RELIABLE)
         self.state_pub = self.create_publisher(AgentState, AGENT_STATES_TOPIC, LATCHED)
@@ -134,13 +142,20 @@ class CoverageAgent(Node):
             self.get_logger().warning(f'rejected {what} (total {self.rejected})')
 
     def on_odom(self, msg: Odometry) -> None:
-        """Own odometry: broadcast the state of this tick and start the step."""
+        """Own odometry: broadcast the state of this tick and start the step.
+
+        Odometry with a non-finite value, another frame, a stamp not after the last one or
+        far ahead of the clock is rejected (it may be a foreign publisher's; the next one
+        comes). Odometry that is well-formed but states no robot can have (a position far
+        outside the domain, |v| or |w| beyond the accepted bounds) is this robot's driver
+        reporting a runaway: the agent answers it with a braking command, never silence.
+        """
         stamp = from_time(msg.header.stamp)
         p = msg.pose.pose
         q = p.orientation
-        values = (p.position.x, p.position.y, q.x, q.y, q.z, q.w, msg.twist.twist.linear.x,
-                  msg.twist.twist.angular.z, stamp)
-        if not all(math.isfinite(v) for v in values):
+        v, w = msg.twist.twist.linear.x, msg.twist.twist.angular.z
+        values = (p.position.x, p.position.y, q.x, q.y, q.z, q.w, v, w, stamp)
+        if not all(math.isfinite(value) for value in values):
             return self.reject('odometry with a non-finite value')
         if msg.header.frame_id != self.config.frame_id:
             return self.reject(f'odometry in frame {msg.header.frame_id!r} '
@@ -148,14 +163,25 @@ class CoverageAgent(Node):
         if stamp <= self.last_odom_stamp:
             return self.reject(f'odometry from the past (stamp {stamp:.3f} s <= '
                                f'{self.last_odom_stamp:.3f} s)')
-        v, w = msg.twist.twist.linear.x, msg.twist.twist.angular.z
-        if abs(v) > self.max_speed or abs(w) > self.max_speed:
-            return self.reject(f'odometry with implausible velocity v={v} w={w}')
-        self.last_odom_stamp = stamp
-        self.last_odom_wall = time.monotonic()
+        clock_now = self.get_clock().now().nanoseconds * 1e-9
+        if clock_now > 0.0 and stamp > clock_now + FUTURE_TOLERANCE:
+            return self.reject(f'odometry from the future (stamp {stamp:.3f} s, clock '
+                               f'{clock_now:.3f} s)')
         own = RobotState(self.robot_id, p.position.x, p.position.y,
                          quaternion_to_yaw(q.x, q.y, q.z, q.w), v, w, self.config.radius, stamp)
+        interval = stamp - self.last_odom_stamp
+        self.last_odom_stamp = stamp
+        self.last_odom_wall = time.monotonic()
+        if self.first_odom_stamp is None:
+            self.first_odom_stamp = stamp
         tick = tick_of(stamp, self.config.control_rate)
+        problem = state_problem(self.config.bounds, own.x, own.y, own.theta, own.v, own.w)
+        if problem:
+            self.reject(f'own odometry: {problem}; braking', 'runaway')
+            self.pending = None
+            self.awaiting = None
+            return self.publish(own, tick, self.core.brake(own, f'own odometry: {problem}'),
+                                interval)
         state = AgentState()
         state.header.stamp = msg.header.stamp
         state.header.frame_id = self.config.frame_id
@@ -164,11 +190,14 @@ class CoverageAgent(Node):
         state.tick = tick
         state.x, state.y, state.theta = own.x, own.y, own.theta
         state.v, state.w, state.radius = own.v, own.w, own.radius
-        self.last_published = (stamp, own.x, own.y)
+        self.own_published[stamp] = (own.x, own.y)
+        while len(self.own_published) > OWN_ECHO_TICKS:
+            self.own_published.popitem(last=False)
         self.state_pub.publish(state)
-        self.pending = (own, tick, time.monotonic() + self.neighbour_timeout)
+        self.pending = (own, tick, time.monotonic() + self.neighbour_timeout, interval)
         self.awaiting = None
         self.try_step()
+        return None
 
     def on_state(self, msg: AgentState) -> None:
         """A neighbour's state: keep the newest valid one per robot."""
@@ -182,13 +211,17 @@ class CoverageAgent(Node):
         if msg.name != robot_name(msg.robot_id):
             return self.reject(f'agent state whose name {msg.name!r} does not match its id '
                                f'{msg.robot_id}')
-        if abs(msg.v) > self.max_speed or abs(msg.w) > self.max_speed or msg.radius <= 0:
-            return self.reject(f'agent state of robot {msg.robot_id} with implausible values')
+        problem = state_problem(self.config.bounds, msg.x, msg.y, msg.theta, msg.v, msg.w,
+                                msg.radius)
+        if problem:
+            return self.reject(f'agent state of robot {msg.robot_id}: {problem}', 'absurd')
         if self.expected and msg.robot_id > max(self.expected | {self.robot_id}):
             return self.reject(f'agent state of unknown robot {msg.robot_id} (the team is '
                                f'0..{max(self.expected | {self.robot_id})})', 'unknown')
         if msg.robot_id == self.robot_id:
-            if (stamp, msg.x, msg.y) != self.last_published:
+            echo = self.own_published.get(stamp) == (msg.x, msg.y)
+            earlier_life = self.first_odom_stamp is None or stamp < self.first_odom_stamp
+            if not echo and not earlier_life:
                 self.reject(f"a state from another robot claiming this robot's id "
                             f'{self.robot_id} (duplicate robot id)', 'duplicate')
             return None
@@ -253,7 +286,7 @@ class CoverageAgent(Node):
         """
         if self.pending is None:
             return
-        own, tick, deadline = self.pending
+        own, tick, deadline, interval = self.pending
         if self.awaiting is None:
             waiting = (self.expected | set(self.neighbours)) - self.absent - {self.robot_id}
             self.awaiting = {j for j in waiting if j not in self.neighbours or
@@ -271,11 +304,17 @@ class CoverageAgent(Node):
                                       f'them until they are heard again')
         self.awaiting = None
         self.pending = None
-        result = self.core.step(own, list(self.neighbours.values()), own.stamp)
-        self.publish(own, tick, result)
+        result = self.core.step(own, list(self.neighbours.values()), own.stamp,
+                                dt=interval if math.isfinite(interval) else None)
+        if result.braking:
+            self.get_logger().warning(f'tick {tick}: braking: {result.braking}',
+                                      throttle_duration_sec=2.0)
+        self.publish(own, tick, result, interval)
 
-    def publish(self, own: RobotState, tick: int, result: StepResult) -> None:
-        """Send the torques and the diagnostics of a step."""
+    def publish(self, own: RobotState, tick: int, result: StepResult, interval: float) -> None:
+        """Send the torques and the diagnostics of a step (``interval`` [s]: the measured
+        time since the previous odometry, inf for the first).
+        """
         stamp = to_time(own.stamp)
         cmd = WheelTorques()
         cmd.header.stamp = stamp
@@ -302,6 +341,11 @@ class CoverageAgent(Node):
         status.repulsing_neighbours = result.repulsing
         status.compute_time = result.compute_time
         status.rejected_messages = self.rejected
+        status.braking = result.braking
+        status.step_interval = interval if math.isfinite(interval) else 0.0
+        ages = [own.stamp - s.stamp for s in self.neighbours.values()
+                if own.stamp - s.stamp <= self.config.staleness]
+        status.max_neighbour_age = max(ages) if ages else 0.0
         self.status_pub.publish(status)
 
 

@@ -16,6 +16,7 @@ from coverage_agents.density import Density, density_from_config
 from coverage_agents.dynamics import DriveModel
 from coverage_agents.geometry import ConvexDomain
 from coverage_agents.integration import METHODS
+from coverage_agents.validation import StateBounds
 
 #: name -> (default, description). Types follow the defaults (float, int, bool, str, list).
 AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
@@ -45,6 +46,10 @@ AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
     'grid_resolution': (0.01, 'Grid spacing of the grid method [m], > 0.'),
     'comm_range': (0.0, 'Communication range [m]; 0 means unlimited (paper).'),
     'control_rate': (20.0, 'Control rate [Hz], > 0.'),
+    'max_speed_accepted': (10.0, 'States (own odometry, neighbours) claiming |v| above this '
+                                 '[m/s] are rejected as no robot state, > 0.'),
+    'max_yaw_rate_accepted': (100.0, 'States claiming |w| above this [rad/s] are rejected, '
+                                     '> 0.'),
     'staleness': (0.5, 'A neighbour state older than this [s, sim time] is ignored, > 0.'),
     'domain_vertices': ([0.0, 0.0, 2.0, 0.0, 2.0, 2.0, 0.0, 2.0],
                         'Convex domain, flat [x0, y0, x1, y1, ...] [m].'),
@@ -88,6 +93,7 @@ class AgentConfig:
     staleness: float
     domain: ConvexDomain
     density: Density
+    bounds: StateBounds
 
     @property
     def period(self) -> float:
@@ -246,5 +252,7 @@ def agent_config(params: Mapping[str, Any]) -> AgentConfig:
         grid_resolution=_positive(p, 'grid_resolution'),
         comm_range=comm if comm > 0.0 else math.inf,
         control_rate=_positive(p, 'control_rate'), staleness=_positive(p, 'staleness'),
-        domain=domain, density=density)
+        domain=domain, density=density,
+        bounds=StateBounds.for_domain(domain, _positive(p, 'max_speed_accepted'),
+                                      _positive(p, 'max_yaw_rate_accepted')))
 

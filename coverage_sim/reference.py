@@ -89,7 +89,8 @@ def simulate(scenario: Scenario, ticks: int | None = None, metrics_every: int = 
             torques[k] = 0.0
         plant.step(torques[k], dt)
     assert frame is not None
-    return ReferenceResult(t=np.arange(ticks + 1) * dt, states=states, torques=torques, H=hs,
+    return ReferenceResult(t=np.arange(ticks + 1, dtype=np.float64) * dt, states=states,
+                           torques=torques, H=hs,
                            mse=mses, min_distance=dmin, collisions=counter.collisions,
                            boundary_exits=counter.boundary_exits,
                            max_error_final=float(frame.errors.max()))

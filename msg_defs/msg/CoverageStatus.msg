@@ -44,3 +44,15 @@ float64 compute_time
 
 # Input messages rejected so far by this agent (NaN, stale, malformed, wrong frame, ...).
 uint64 rejected_messages
+
+# Why this step braked instead of covering (e.g. the own odometry states no robot can have);
+# empty when the step covered. A braking step commands v = w = 0.
+string braking
+
+# Measured interval since the previous odometry of this robot [s, sim time]; 0 for the
+# first. The finite differences of the step use it (not the nominal period).
+float64 step_interval
+
+# Age of the oldest neighbour state known at this step [s, sim time]: how stale the
+# information behind the cell is (0 in lockstep).
+float64 max_neighbour_age
