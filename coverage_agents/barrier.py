@@ -33,7 +33,6 @@ from dataclasses import dataclass
 
 from coverage_agents.geometry import ConvexDomain
 
-
 #: |a| below which a constraint a v >= b does not involve the speed (round-off of a cosine).
 PARALLEL = 1e-9
 
