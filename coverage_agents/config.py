@@ -80,7 +80,8 @@ AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
 
 READ_ONLY = {'robot_id', 'frame_id', 'radius', 'control_rate', 'domain_vertices',
              'density_type', 'density_normalization', 'density_offset', 'density_weights',
-             'density_means', 'density_sigmas', 'density_covariances', 'integration_method'}
+             'density_means', 'density_sigmas', 'density_covariances', 'integration_method',
+             'avoidance', 'avoidance_step', 'velocity_reference'}
 
 
 @dataclass(frozen=True)
