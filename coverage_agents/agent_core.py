@@ -166,13 +166,16 @@ class AgentCore:
         others_xy = [(s.x, s.y) for s in neighbours]
         gx = gy = 0.0
         repulsing = 0
+        speed: float | None = None
         if cfg.avoidance == 'potential':
-            gx, gy, repulsing = avoidance.potential((own.x, own.y), target, others_xy,
-                                                    own.robot_id,
-                                                    [s.robot_id for s in neighbours], cfg)
+            gx, gy, repulsing, speed = avoidance.potential(
+                (own.x, own.y), own.theta, target, others_xy, own.robot_id,
+                [s.robot_id for s in neighbours], cfg)
         command = kinematic_law(own.x, own.y, own.theta, target, cfg.k_v, cfg.k_w, (gx, gy),
                                 reversing=cfg.reversing_heading,
                                 heading_radius=cfg.heading_radius)
+        if speed is not None:
+            command = replace(command, v=speed)
         if cfg.heading_feedforward and command.rho > 0.0:
             rate = heading_rate(command.theta_d,
                                 self._previous[2] if self._previous else None, dt)

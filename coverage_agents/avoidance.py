@@ -12,7 +12,12 @@ from collections.abc import Sequence
 
 from coverage_agents.barrier import BarrierResult, filter_speed, speed_constraints
 from coverage_agents.config import AgentConfig
-from coverage_agents.control import implicit_repulsion, repulsion, wall_repulsion
+from coverage_agents.control import (
+    implicit_repulsion,
+    implicit_speed,
+    repulsion,
+    wall_repulsion,
+)
 
 
 def detected(position: Sequence[float], others: Sequence[Sequence[float]],
@@ -23,25 +28,32 @@ def detected(position: Sequence[float], others: Sequence[Sequence[float]],
             if math.hypot(float(q[0]) - px, float(q[1]) - py) <= config.detection_radius]
 
 
-def potential(position: Sequence[float], target: Sequence[float],
+def potential(position: Sequence[float], theta: float, target: Sequence[float],
               others: Sequence[Sequence[float]], own_id: int, other_ids: Sequence[int],
-              config: AgentConfig) -> tuple[float, float, int]:
+              config: AgentConfig) -> tuple[float, float, int, float | None]:
     """The repulsion term (gx, gy) of (28)-(29) from V_a of the detected neighbours (26)-(27)
-    and of the domain edges, and how many terms act: explicit (as printed) or implicit
-    (:func:`~coverage_agents.control.implicit_repulsion`), as ``avoidance_step`` says.
+    and of the domain edges, how many terms act, and the speed v_d that replaces
+    k_v rho cos(E_theta) (None: the law's own). Explicit (as printed) or implicit
+    (:func:`~coverage_agents.control.implicit_repulsion` for the heading,
+    :func:`~coverage_agents.control.implicit_speed` for v_d), as ``avoidance_step`` says.
     """
     near = detected(position, others, config)
     xy = [others[k] for k in near]
     ids = [other_ids[k] for k in near]
-    if config.avoidance_step == 'implicit':
-        return implicit_repulsion(position, target, xy, config.domain, config.radius,
-                                  config.repulsion_radius, config.repulsion_gradient_max,
-                                  config.k_v, config.period, own_id, ids)
-    rep = repulsion(position, xy, config.radius, config.repulsion_radius,
-                    config.repulsion_gradient_max, own_id, ids)
-    rep = rep + wall_repulsion(position, config.domain, config.radius,
-                               config.repulsion_radius, config.repulsion_gradient_max)
-    return rep.gx, rep.gy, rep.count
+    c = config
+    if c.avoidance_step == 'implicit':
+        gx, gy, count = implicit_repulsion(position, target, xy, c.domain, c.radius,
+                                           c.repulsion_radius, c.repulsion_gradient_max,
+                                           c.k_v, c.period, own_id, ids)
+        speed = implicit_speed(position, theta, target, xy, c.domain, c.radius,
+                               c.repulsion_radius, c.repulsion_gradient_max, c.k_v, c.period,
+                               own_id, ids) if count else None
+        return gx, gy, count, speed
+    rep = repulsion(position, xy, c.radius, c.repulsion_radius, c.repulsion_gradient_max,
+                    own_id, ids)
+    rep = rep + wall_repulsion(position, c.domain, c.radius, c.repulsion_radius,
+                               c.repulsion_gradient_max)
+    return rep.gx, rep.gy, rep.count, None
 
 
 def barrier(position: Sequence[float], theta: float, others: Sequence[Sequence[float]],

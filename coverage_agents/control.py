@@ -226,7 +226,7 @@ def implicit_repulsion(position: Sequence[float], target: Sequence[float],
                        others: Sequence[Sequence[float]], domain: ConvexDomain | None,
                        radius: float, repulsion_radius: float, gradient_max: float,
                        k_v: float, dt: float, own_id: int = 0,
-                       other_ids: Sequence[int] | None = None,
+                       other_ids: Sequence[int] | None = None, heading: float | None = None,
                        iterations: int = 20) -> tuple[float, float, int]:
     """The repulsion term of (28)-(29) for a loop sampled every ``dt``: (gx, gy, count).
 
@@ -246,6 +246,9 @@ def implicit_repulsion(position: Sequence[float], target: Sequence[float],
     0 without repulsion, tends to the explicit gradient as dt -> 0 (the continuous-time law
     and Theorem 2 are unchanged) and has the same equilibria. A robot already in contact
     (V_a infinite) gets the explicit, saturated term.
+
+    ``heading`` [rad]: the step is restricted to the line the robot can drive along,
+    delta = s (cos heading, sin heading) (see :func:`implicit_speed`).
     """
     px, py = float(position[0]), float(position[1])
     ex, ey = px - float(target[0]), py - float(target[1])
@@ -272,7 +275,14 @@ def implicit_repulsion(position: Sequence[float], target: Sequence[float],
     rep, phi = rep0, objective(0.0, 0.0, rep0)
     for _ in range(iterations):
         grad_x, grad_y = dx / c + ex + rep.gx, dy / c + ey + rep.gy
-        sx, sy = _psd_solve(rep, 1.0 / c, -grad_x, -grad_y)
+        if heading is None:
+            sx, sy = _psd_solve(rep, 1.0 / c, -grad_x, -grad_y)
+        else:   # Newton along the heading u: -(g.u) / (u^T M u) u, M = I / c + 2 Hess+
+            ux, uy = math.cos(heading), math.sin(heading)
+            mx, my = _psd_solve(rep, 1.0 / c, ux, uy)       # M^-1 u
+            curvature = 1.0 / max(mx * ux + my * uy, 1e-300)   # >= u^T M u, exact if u is
+            step = -(grad_x * ux + grad_y * uy) / curvature   # an eigenvector of M
+            sx, sy = step * ux, step * uy
         slope = grad_x * sx + grad_y * sy
         if slope >= 0.0 or math.hypot(sx, sy) < 1e-10:
             break
@@ -287,6 +297,27 @@ def implicit_repulsion(position: Sequence[float], target: Sequence[float],
             break
         dx, dy, rep, phi = dx + t * sx, dy + t * sy, trial, phi_t
     return -dx / c - ex, -dy / c - ey, rep0.count
+
+
+def implicit_speed(position: Sequence[float], theta: float, target: Sequence[float],
+                   others: Sequence[Sequence[float]], domain: ConvexDomain | None,
+                   radius: float, repulsion_radius: float, gradient_max: float, k_v: float,
+                   dt: float, own_id: int = 0, other_ids: Sequence[int] | None = None) -> float:
+    """v_d of (31) for a loop sampled every ``dt``: the implicit step of
+    :func:`implicit_repulsion` restricted to the robot's heading, divided by dt.
+
+    A unicycle moves along its heading, not along the step the 2-D solution asks for; the
+    explicit v_d = k_v rho cos(E_theta) = -k_v (X_e, Y_e).u is the first-order minimizer of the
+    step's objective along u, and this is its exact minimizer, so a robot whose heading points
+    into a neighbour stops where the pair would balance instead of driving in. It tends to the
+    explicit v_d as dt -> 0.
+    """
+    gx, gy, _ = implicit_repulsion(position, target, others, domain, radius,
+                                   repulsion_radius, gradient_max, k_v, dt, own_id, other_ids,
+                                   heading=theta)
+    ex = float(position[0]) - float(target[0]) + gx
+    ey = float(position[1]) - float(target[1]) + gy
+    return -k_v * (ex * math.cos(theta) + ey * math.sin(theta))
 
 
 def velocity_reference(previous: Sequence[float] | None, desired: Sequence[float],
