@@ -13,8 +13,10 @@ from coverage_agents.control import (
     half_turn,
     holds,
     implicit_repulsion,
+    implicit_speed,
     kinematic_law,
     repulsion,
+    repulsion_gradient,
     velocity_reference,
     wall_repulsion,
 )
@@ -180,3 +182,18 @@ def test_the_explicit_potential_chatters_where_the_implicit_one_settles():
         assert m.max_abs_v <= 0.2 * 1.05, mode
         edge = min(sc.domain.boundary_distance(p) for s in res.states for p in s[:, :2])
         assert edge > sc.radius, mode   # the body stays in the arena
+
+
+def test_the_implicit_speed_stops_a_robot_heading_into_a_neighbour_short_of_contact():
+    # heading +x at a neighbour 0.28 m ahead, the goal 0.5 m beyond it
+    p, q, goal = (1.0, 1.0), (1.28, 1.0), (1.5, 1.0)
+    k_v, dt = 3.0, 0.05
+    v = implicit_speed(p, 0.0, goal, [q], None, R, RR, GMAX, k_v, dt)
+    explicit = kinematic_law(*p, 0.0, goal, k_v, 6.0,
+                             repulsion_gradient(p, [q], R, RR, GMAX)[:2]).v
+    assert explicit < -1.0          # the explicit law, hugely repelled
+    assert v < 0.0                  # the implicit step backs off, to where the pair balances:
+    assert 2 * R < q[0] - (p[0] + 2 * v * dt) < RR   # in the band (its share: half the gap)
+    assert abs(v) < abs(explicit) / 100
+    far = implicit_speed(p, 0.0, goal, [q], None, R, RR, GMAX, k_v, 1e-12)
+    assert far == pytest.approx(explicit, rel=1e-4)
