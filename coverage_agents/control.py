@@ -203,6 +203,10 @@ def wall_repulsion(position: Sequence[float], domain: ConvexDomain, radius: floa
     return total
 
 
+#: Newton steps of the implicit step end below this step length [m] (far below any motion).
+STEP_TOLERANCE = 1e-8
+
+
 def _psd_solve(rep: Repulsion, diagonal: float, bx: float, by: float) -> tuple[float, float]:
     """(diagonal I + 2 Hess+)^-1 b, Hess+ the Hessian of ``rep`` with its negative
     eigenvalues clamped at 0 (so the matrix is positive definite for diagonal > 0).
@@ -271,23 +275,32 @@ def implicit_repulsion(position: Sequence[float], target: Sequence[float],
     if not others and (domain is None or domain.boundary_distance((px, py)) >=
                        0.5 * repulsion_radius + c * math.hypot(ex, ey)):
         return 0.0, 0.0, 0   # nothing within reach of this tick's step
+    # The explicit step (along the heading, if given): where no term acts, it is the minimizer
+    # (V_a >= 0 only adds to the quadratic, whose minimum it is).
+    if heading is None:
+        dx, dy = -c * ex, -c * ey
+    else:
+        ux, uy = math.cos(heading), math.sin(heading)
+        s0 = -c * (ex * ux + ey * uy)
+        dx, dy = s0 * ux, s0 * uy
+    if field(dx, dy).count == 0:
+        return -dx / c - ex, -dy / c - ey, rep0.count
     dx = dy = 0.0
     rep, phi = rep0, objective(0.0, 0.0, rep0)
     for _ in range(iterations):
         grad_x, grad_y = dx / c + ex + rep.gx, dy / c + ey + rep.gy
         if heading is None:
             sx, sy = _psd_solve(rep, 1.0 / c, -grad_x, -grad_y)
-        else:   # Newton along the heading u: -(g.u) / (u^T M u) u, M = I / c + 2 Hess+
+        else:   # Newton along the heading u: -(g.u) / (1 / c + 2 max(0, u^T Hess u)) u
             ux, uy = math.cos(heading), math.sin(heading)
-            mx, my = _psd_solve(rep, 1.0 / c, ux, uy)       # M^-1 u
-            curvature = 1.0 / max(mx * ux + my * uy, 1e-300)   # >= u^T M u, exact if u is
-            step = -(grad_x * ux + grad_y * uy) / curvature   # an eigenvector of M
+            curvature = 1.0 / c + 2.0 * max(0.0, rep.curvature(ux, uy))
+            step = -(grad_x * ux + grad_y * uy) / curvature
             sx, sy = step * ux, step * uy
         slope = grad_x * sx + grad_y * sy
-        if slope >= 0.0 or math.hypot(sx, sy) < 1e-10:
+        if slope >= 0.0 or math.hypot(sx, sy) < STEP_TOLERANCE:
             break
         t = 1.0
-        for _ in range(40):
+        for _ in range(20):
             trial = field(dx + t * sx, dy + t * sy)
             phi_t = objective(dx + t * sx, dy + t * sy, trial)
             if phi_t <= phi + 1e-4 * t * slope:
