@@ -203,7 +203,8 @@ def wall_repulsion(position: Sequence[float], domain: ConvexDomain, radius: floa
     return total
 
 
-#: Newton steps of the implicit step end below this step length [m] (far below any motion).
+#: Newton steps of the implicit step end below this step length [m] (far below any motion),
+#: or below 1e-7 k_v dt (short ticks: the error term it makes is then below 0.1 micrometre).
 STEP_TOLERANCE = 1e-8
 
 
@@ -297,7 +298,7 @@ def implicit_repulsion(position: Sequence[float], target: Sequence[float],
             step = -(grad_x * ux + grad_y * uy) / curvature
             sx, sy = step * ux, step * uy
         slope = grad_x * sx + grad_y * sy
-        if slope >= 0.0 or math.hypot(sx, sy) < STEP_TOLERANCE:
+        if slope >= 0.0 or math.hypot(sx, sy) < min(STEP_TOLERANCE, 1e-7 * c):
             break
         t = 1.0
         for _ in range(20):
