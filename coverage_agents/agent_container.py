@@ -24,6 +24,7 @@ from coverage_agents.ros_common import (
     robot_name,
     run_node,
 )
+from coverage_agents.wire import decode_agent_state
 
 
 class AgentContainer(Node):
@@ -37,11 +38,13 @@ class AgentContainer(Node):
         self.agents = [CoverageAgent(namespace=f'/{robot_name(int(i))}', robot_id=int(i),
                                      subscribe_states=False) for i in ids]
         self.hosted_nodes = self.agents
-        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS)
+        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS,
+                                 raw=True)
         self.get_logger().info(f'hosting robots {list(ids)}')
 
-    def on_state(self, msg: AgentState) -> None:
-        """One reception, every hosted agent."""
+    def on_state(self, data: bytes) -> None:
+        """One reception, decoded once, every hosted agent."""
+        msg = decode_agent_state(data)
         for agent in self.agents:
             agent.on_state(msg)
 

@@ -199,7 +199,8 @@ class AgentCore:
               start: float | None = None) -> StepResult:
         """A step that stops the robot: the computed torque toward v = w = 0 (no
         feed-forward), limited by ``torque_max``, from the measured velocities when they are
-        ones a robot can have, else zero torques. Forgets the finite-difference memory.
+        finite (however fast: a runaway robot is braked, as hard as at the accepted bounds),
+        else zero torques. Forgets the finite-difference memory.
         ``own`` None: nothing is known of the robot (zero torques).
         """
         start = time.perf_counter() if start is None else start
@@ -210,8 +211,11 @@ class AgentCore:
         if own is not None:
             if math.isfinite(own.x) and math.isfinite(own.y):
                 x, y = own.x, own.y
-            if abs(own.v) <= cfg.bounds.max_speed and abs(own.w) <= cfg.bounds.max_yaw_rate:
-                tau_r, tau_l = computed_torque(cfg.model, own.v, own.w, 0.0, 0.0, 0.0, 0.0,
+            if math.isfinite(own.v) and math.isfinite(own.w):
+                # Velocities beyond the accepted bounds brake as hard as at the bounds.
+                v = clamp(own.v, cfg.bounds.max_speed)
+                w = clamp(own.w, cfg.bounds.max_yaw_rate)
+                tau_r, tau_l = computed_torque(cfg.model, v, w, 0.0, 0.0, 0.0, 0.0,
                                                cfg.k_torque)
                 tau_r, tau_l = clamp(tau_r, cfg.torque_max), clamp(tau_l, cfg.torque_max)
         return StepResult(

@@ -37,9 +37,9 @@ from coverage_agents.ros_common import (
     run_node,
     to_time,
 )
-from coverage_agents.ros_math import from_stamp as from_time
 from coverage_agents.ros_math import quaternion_to_yaw, tick_of
 from coverage_agents.validation import state_problem
+from coverage_agents.wire import StateFields, decode_agent_state, decode_odometry
 
 #: How far [s, sim time] an odometry stamp may lead the node's clock (/clock).
 FUTURE_TOLERANCE = 1.0
@@ -96,6 +96,7 @@ class CoverageAgent(Node):
         self.neighbours: dict[int, RobotState] = {}
         self.absent: set[int] = set()
         self.pending: tuple[RobotState, int, float, float] | None = None
+        self.state_after_step: AgentState | None = None
         self.awaiting: set[int] | None = None   # robots still awaited for the pending tick
         self.last_odom_stamp = -math.inf
         self.first_odom_stamp: float | None = None
@@ -110,10 +111,12 @@ class CoverageAgent(Node):
         self.torque_pub = self.create_publisher(WheelTorques, 'wheel_torques', RELIABLE)
         self.state_pub = self.create_publisher(AgentState, AGENT_STATES_TOPIC, LATCHED)
         self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, RELIABLE)
-        self.create_subscription(Odometry, 'odom', self.on_odom, RELIABLE)
+        # Raw subscriptions: the two messages of every tick are decoded by coverage_agents.wire
+        # (a few us) instead of rclpy building message objects (43 us and 270 us).
+        self.create_subscription(Odometry, 'odom', self.on_odom, RELIABLE, raw=True)
         if subscribe_states:
-            self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state,
-                                     STATES_QOS)
+            self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state_data,
+                                     STATES_QOS, raw=True)
         # Wall-clock timers, few wake-ups: every idle wake-up of an rclpy executor costs
         # milliseconds of Python, and N agents share two cores. The neighbour deadline timer
         # runs only while a step waits; the watchdog checks the odometry a few times per
@@ -141,8 +144,9 @@ class CoverageAgent(Node):
             self.last_warning[kind] = now
             self.get_logger().warning(f'rejected {what} (total {self.rejected})')
 
-    def on_odom(self, msg: Odometry) -> None:
-        """Own odometry: broadcast the state of this tick and start the step.
+    def on_odom(self, data: bytes) -> None:
+        """Own odometry (serialized, decoded by :func:`decode_odometry`): broadcast the state
+        of this tick and start the step.
 
         Odometry with a non-finite value, another frame, a stamp not after the last one or
         far ahead of the clock is rejected (it may be a foreign publisher's; the next one
@@ -150,15 +154,14 @@ class CoverageAgent(Node):
         outside the domain, |v| or |w| beyond the accepted bounds) is this robot's driver
         reporting a runaway: the agent answers it with a braking command, never silence.
         """
-        stamp = from_time(msg.header.stamp)
-        p = msg.pose.pose
-        q = p.orientation
-        v, w = msg.twist.twist.linear.x, msg.twist.twist.angular.z
-        values = (p.position.x, p.position.y, q.x, q.y, q.z, q.w, v, w, stamp)
-        if not all(math.isfinite(value) for value in values):
+        msg = decode_odometry(data)
+        if msg is None:
+            return self.reject(f'malformed odometry ({len(data)} bytes)', 'malformed')
+        stamp, v, w = msg.stamp, msg.v, msg.w
+        if not all(math.isfinite(value) for value in msg[2:]):
             return self.reject('odometry with a non-finite value')
-        if msg.header.frame_id != self.config.frame_id:
-            return self.reject(f'odometry in frame {msg.header.frame_id!r} '
+        if msg.frame_id != self.config.frame_id:
+            return self.reject(f'odometry in frame {msg.frame_id!r} '
                                f'(expected {self.config.frame_id!r})')
         if stamp <= self.last_odom_stamp:
             return self.reject(f'odometry from the past (stamp {stamp:.3f} s <= '
@@ -167,8 +170,9 @@ class CoverageAgent(Node):
         if clock_now > 0.0 and stamp > clock_now + FUTURE_TOLERANCE:
             return self.reject(f'odometry from the future (stamp {stamp:.3f} s, clock '
                                f'{clock_now:.3f} s)')
-        own = RobotState(self.robot_id, p.position.x, p.position.y,
-                         quaternion_to_yaw(q.x, q.y, q.z, q.w), v, w, self.config.radius, stamp)
+        own = RobotState(self.robot_id, msg.x, msg.y,
+                         quaternion_to_yaw(msg.qx, msg.qy, msg.qz, msg.qw), v, w,
+                         self.config.radius, stamp)
         interval = stamp - self.last_odom_stamp
         self.last_odom_stamp = stamp
         self.last_odom_wall = time.monotonic()
@@ -183,7 +187,7 @@ class CoverageAgent(Node):
             return self.publish(own, tick, self.core.brake(own, f'own odometry: {problem}'),
                                 interval)
         state = AgentState()
-        state.header.stamp = msg.header.stamp
+        state.header.stamp = to_time(stamp)
         state.header.frame_id = self.config.frame_id
         state.robot_id = self.robot_id
         state.name = self.name
@@ -193,21 +197,34 @@ class CoverageAgent(Node):
         self.own_published[stamp] = (own.x, own.y)
         while len(self.own_published) > OWN_ECHO_TICKS:
             self.own_published.popitem(last=False)
-        self.state_pub.publish(state)
+        # Lockstep: the state goes out first, the neighbours wait for it. Real time: the
+        # torques go out first (publish), so the step's answer does not queue behind the
+        # team's state traffic of this tick.
+        if self.neighbour_timeout > 0:
+            self.state_pub.publish(state)
+        else:
+            self.state_after_step = state
         self.pending = (own, tick, time.monotonic() + self.neighbour_timeout, interval)
         self.awaiting = None
         self.try_step()
         return None
 
-    def on_state(self, msg: AgentState) -> None:
-        """A neighbour's state: keep the newest valid one per robot."""
-        stamp = from_time(msg.header.stamp)
-        values = (msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius, stamp)
-        if not all(math.isfinite(v) for v in values):
+    def on_state_data(self, data: bytes) -> None:
+        """A neighbour's state as received (serialized)."""
+        self.on_state(decode_agent_state(data))
+
+    def on_state(self, msg: StateFields | None) -> None:
+        """A neighbour's state (decoded by :func:`decode_agent_state`; None: the bytes were
+        not an AgentState): keep the newest valid one per robot.
+        """
+        if msg is None:
+            return self.reject('malformed agent state', 'malformed')
+        stamp = msg.stamp
+        if not all(math.isfinite(v) for v in msg[5:]) or not math.isfinite(stamp):
             return self.reject(f'agent state of robot {msg.robot_id} with a non-finite value')
-        if msg.header.frame_id != self.config.frame_id:
+        if msg.frame_id != self.config.frame_id:
             return self.reject(f'agent state of robot {msg.robot_id} in frame '
-                               f'{msg.header.frame_id!r}')
+                               f'{msg.frame_id!r}')
         if msg.name != robot_name(msg.robot_id):
             return self.reject(f'agent state whose name {msg.name!r} does not match its id '
                                f'{msg.robot_id}')
@@ -324,6 +341,9 @@ class CoverageAgent(Node):
             self.get_logger().error(f'tick {tick}: non-finite torque; sending zero')
             cmd.right = cmd.left = 0.0
         self.torque_pub.publish(cmd)
+        if self.state_after_step is not None:
+            self.state_pub.publish(self.state_after_step)
+            self.state_after_step = None
         status = CoverageStatus()
         status.header.stamp = stamp
         status.header.frame_id = self.config.frame_id

@@ -70,12 +70,18 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     ``spin()`` runs no timers and ignores SIGINT in rclpy 7.1.6, so it is driven by
     ``spin_once`` in a loop, which runs steady-clock timers and ends on SIGINT/SIGTERM.
     """
+    import os
     import sys
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
 
+    # Asynchronous publication: publish() hands the sample to Fast DDS' sender thread instead
+    # of writing to every reader in the caller's thread (an AgentState to 19 readers blocked
+    # for 1.2 ms; 60 us asynchronous). Set before the participant exists; a caller's own
+    # setting wins.
+    os.environ.setdefault('RMW_FASTRTPS_PUBLICATION_MODE', 'ASYNCHRONOUS')
     rclpy.init(args=args)
     executor = EventsExecutor()
     nodes: list[Any] = []

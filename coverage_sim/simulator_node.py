@@ -6,8 +6,16 @@ Callbacks only store the latest torques; the plant is integrated tick by tick:
   live robot's torques stamped t_k have arrived (at most ``barrier_timeout`` wall seconds; a
   silent robot is dropped from the barrier with a warning and stays where it stopped), then
   integrate the tick. Results do not depend on machine load.
-* realtime: a wall-clock timer integrates one tick per period with the latest torques, as a
-  real robot's driver would; a robot silent for ``barrier_timeout`` is stopped.
+* realtime: the plant follows the wall clock, as real robots do. A timer wakes once per
+  period and integrates every tick that is due by the wall clock (more than one when the
+  process was late, at most ``max_catchup_ticks``), each with the latest torques held, then
+  publishes the odometry of the newest tick. A robot whose latest command answers odometry
+  older than ``command_timeout`` (sim seconds) is stopped (v = w = 0, as a robot driver's
+  command timeout does) until a fresh command comes; one silent for ``barrier_timeout`` wall
+  seconds is reported as dropped.
+
+In both modes the lateness of every command (wall seconds from the publication of the
+odometry it answers to its arrival) is measured and its distribution published.
 
 Collisions (centre distance < r_i + r_j, robots may overlap) and boundary exits are counted
 and published with the sim time on /coverage/sim_status (std_msgs/String, JSON), with the
@@ -74,7 +82,15 @@ PARAMETERS = {
     'frame_id': ('world', 'World frame of the odometry poses.'),
     'domain_vertices': ([0.0, 0.0, 2.0, 0.0, 2.0, 2.0, 0.0, 2.0], 'Domain, for boundary exits.'),
     'torque_limit_accepted': (1e3, 'Commands with |torque| above this [N m] are rejected.'),
+    'command_timeout': (0.1, 'Realtime: a robot whose latest command answers odometry older '
+                              'than this [s, sim time] is stopped until a fresh one comes.'),
+    'max_catchup_ticks': (5, 'Realtime: at most this many ticks integrated per wake-up when '
+                             'the process was late (beyond, sim time falls behind the wall).'),
 }
+
+#: Command lateness histogram: bins of this width [s] up to LATENESS_MAX, plus one overflow.
+LATENESS_BIN = 5e-4
+LATENESS_MAX = 2.0
 
 
 class Simulator(Node):
@@ -92,7 +108,8 @@ class Simulator(Node):
                              f'got {poses.size}')
         if p['mode'] not in ('lockstep', 'realtime'):
             raise ValueError(f'mode must be lockstep or realtime, got {p["mode"]!r}')
-        for k in ('control_rate', 'barrier_timeout', 'realtime_factor', 'radius'):
+        for k in ('control_rate', 'barrier_timeout', 'realtime_factor', 'radius',
+                  'command_timeout'):
             if not (math.isfinite(float(p[k])) and float(p[k]) > 0):
                 raise ValueError(f'{k} must be > 0, got {p[k]}')
         radius = float(p['radius'])
@@ -113,6 +130,18 @@ class Simulator(Node):
         self.duration = float(p['duration'])
         self.frame_id = p['frame_id']
         self.torque_limit = float(p['torque_limit_accepted'])
+        self.command_timeout = float(p['command_timeout'])
+        self.max_catchup = int(p['max_catchup_ticks'])
+        if self.max_catchup < 1:
+            raise ValueError(f'max_catchup_ticks must be >= 1, got {self.max_catchup}')
+        self.factor = float(p['realtime_factor'])
+        self.command_tick = np.full(n, -1, dtype=np.int64)   # tick each held command answers
+        self.stopped = np.zeros(n, dtype=bool)              # realtime: command timed out
+        self.command_timeouts = 0                           # robots stopped so far (events)
+        self.ticks_behind = 0                               # ticks integrated unpublished
+        self.published_wall: dict[int, float] = {}          # tick -> wall time of its odometry
+        self.lateness = np.zeros(int(LATENESS_MAX / LATENESS_BIN) + 1, dtype=np.int64)
+        self.commands_expected = 0
         self.counter = ContactCounter(np.full(n, radius), self.domain)
         self.tick = 0
         self.torques = np.zeros((n, 2))
@@ -165,10 +194,18 @@ class Simulator(Node):
                                       f'left={msg.left}', throttle_duration_sec=2.0)
             return
         k = tick_of(from_time(msg.header.stamp), self.rate)
+        now = time.monotonic()
+        published = self.published_wall.get(k)
+        if published is not None:
+            self.lateness[min(int((now - published) / LATENESS_BIN),
+                              len(self.lateness) - 1)] += 1
         if self.mode == 'lockstep' and k != self.tick:
             return  # a late answer to a tick already integrated, or not yet asked for
+        if k > self.tick or k < self.command_tick[i]:
+            return  # a tick not asked for yet, or older than the command held
         self.torques[i] = (msg.right, msg.left)
-        self.received[i] = time.monotonic()
+        self.command_tick[i] = k
+        self.received[i] = now
         if i in self.dropped:
             self.dropped.discard(i)
             self.live[i] = True
@@ -246,32 +283,72 @@ class Simulator(Node):
 
     def advance(self) -> None:
         """Integrate one tick, then publish the next (or finish)."""
-        self.plant.state[~self.live, 3:5] = 0.0
-        self.plant.step(self.torques, self.dt, active=self.live)
+        self.integrate()
+        self.publish_tick()
+
+    def integrate(self) -> None:
+        """Integrate the plant over one tick with the held torques; dropped and stopped
+        robots stand still.
+        """
+        moving = self.live & ~self.stopped
+        self.plant.state[~moving, 3:5] = 0.0
+        self.plant.step(self.torques, self.dt, active=moving)
         self.tick += 1
         self.arrived = set()
-        self.publish_tick()
 
     # -- realtime ---------------------------------------------------------------------------
     def on_realtime_timer(self) -> None:
-        """One tick on the wall clock with whatever commands are held."""
+        """Integrate the ticks the wall clock has reached, then publish the newest."""
         if not self.wait_for_start():
             return
         now = time.monotonic()
+        # Rounded: the timer's phase lags start_wall by the start-up callback's latency, so
+        # each wake-up comes a hair before its tick's wall time; a truncation would see no
+        # tick due, then two.
+        due = round((now - self.start_wall) * self.rate * self.factor) - self.tick
+        if due <= 0:
+            return
+        steps = min(due, self.max_catchup)
+        self.ticks_behind += steps - 1
         for i in range(self.n):
             silent = now - self.received.get(i, self.start_wall) > self.barrier_timeout
             if silent and self.live[i]:
                 self.get_logger().warning(f'robot {i}: no command for {self.barrier_timeout} '
-                                          f's; stopped')
+                                          f's; dropped')
                 self.live[i] = False
                 self.dropped.add(i)
-        self.advance()
+        for step in range(steps):
+            self.enforce_command_timeout()
+            self.integrate()
+            if step < steps - 1:
+                self.counter.update(self.plant.state[:, :2])   # contacts of skipped ticks
+        self.publish_tick()
+
+    def enforce_command_timeout(self) -> None:
+        """Stop every robot whose held command answers odometry older than command_timeout
+        (a robot driver's command timeout): v = w = 0 and no torque until a fresh command.
+        """
+        age = (self.tick - self.command_tick) * self.dt
+        late = self.live & (age > self.command_timeout + 1e-9)
+        newly = late & ~self.stopped
+        if newly.any():
+            self.command_timeouts += int(newly.sum())
+            self.get_logger().warning(
+                f'tick {self.tick}: robot(s) {np.nonzero(newly)[0].tolist()} stopped: their '
+                f'latest command is older than {self.command_timeout} s',
+                throttle_duration_sec=2.0)
+        self.stopped = late
 
     # -- output -----------------------------------------------------------------------------
     def publish_tick(self) -> None:
         """Publish /clock, odometry and the status of the current tick; exit at the end."""
         t = self.tick * self.dt
         stamp = to_time(t)
+        self.published_wall[self.tick] = time.monotonic()
+        if len(self.published_wall) > 20 * self.rate:   # keep the last 10 s of ticks
+            horizon = self.tick - 10 * self.rate
+            self.published_wall = {k: w for k, w in self.published_wall.items() if k >= horizon}
+        self.commands_expected += int(self.live.sum())
         self.clock_pub.publish(ClockMsg(clock=stamp))
         new_c, new_e = self.counter.update(self.plant.state[:, :2])
         if new_c:
@@ -294,6 +371,9 @@ class Simulator(Node):
             't': t, 'tick': self.tick, 'collisions': self.counter.collisions,
             'boundary_exits': self.counter.boundary_exits, 'dropped': sorted(self.dropped),
             'rejected': self.rejected,
+            'command_timeouts': self.command_timeouts, 'ticks_behind': self.ticks_behind,
+            'stopped': np.nonzero(self.stopped)[0].tolist(),
+            'lateness': self.lateness_summary(),
             'wall_s': time.monotonic() - self.start_wall,
             'cpu_s': (lambda u: u.ru_utime + u.ru_stime)(resource.getrusage(resource.RUSAGE_SELF)),
             'peak_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})))
@@ -303,6 +383,23 @@ class Simulator(Node):
         if self.duration > 0 and t >= self.duration - 1e-9:
             self.get_logger().info(f'reached {self.duration} s sim time: done')
             self.exit_code = 0
+
+
+    def lateness_summary(self) -> dict[str, float | int]:
+        """Command lateness so far: p50, p99, max [wall s], how many commands came within one
+        period of their odometry, and how many were expected (one per live robot per tick).
+        """
+        total = int(self.lateness.sum())
+        period = self.dt / self.factor
+        on_time = int(self.lateness[:int(period / LATENESS_BIN)].sum())
+        out: dict[str, float | int] = {'received': total, 'expected': self.commands_expected,
+                                       'within_period': on_time}
+        if total:
+            cum = np.cumsum(self.lateness)
+            for name, q in (('p50_s', 0.5), ('p99_s', 0.99)):
+                out[name] = (int(np.searchsorted(cum, q * total)) + 1) * LATENESS_BIN
+            out['max_s'] = (int(np.nonzero(self.lateness)[0][-1]) + 1) * LATENESS_BIN
+        return out
 
 
 def main(args: list[str] | None = None) -> int:

@@ -55,7 +55,10 @@ def test_an_impossible_own_state_brakes_and_says_why():
     res = core.step(RobotState(0, 1.0, 1.0, 0.0, v=0.1, w=150.0, radius=0.13), [])
     assert 'yaw rate' in res.braking
     assert (res.command.v, res.command.w) == (0.0, 0.0)
-    assert res.tau_right == res.tau_left == 0.0   # w beyond the bounds: no velocity to trust
+    # a runaway robot is braked from its measured velocities: the torque opposes the spin
+    assert res.tau_right < 0.0 < res.tau_left
+    blind = core.brake(RobotState(0, 1.0, 1.0, 0.0, v=math.nan, radius=0.13), 'test')
+    assert blind.tau_right == blind.tau_left == 0.0   # nothing to brake against
     spinning = core.brake(RobotState(0, 1.0, 1.0, 0.0, v=0.1, w=20.0, radius=0.13), 'test')
     # the computed torque toward rest opposes the yaw rate: right wheel back, left forward
     assert spinning.tau_right < 0.0 < spinning.tau_left
