@@ -28,10 +28,10 @@ from coverage_agents.agent_core import AgentCore, RobotState, StepResult
 from coverage_agents.config import AGENT_PARAMETERS, READ_ONLY, agent_config
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
-    LATCHED,
     RELIABLE,
     STATES_QOS,
     STATUS_TOPIC,
+    STREAM_LATCHED,
     declare,
     robot_name,
     run_node,
@@ -109,7 +109,8 @@ class CoverageAgent(Node):
         self.last_warning: dict[str, float] = {}
         self.exit_code: int | None = None   # set: run_node ends the process with it
         self.torque_pub = self.create_publisher(WheelTorques, 'wheel_torques', RELIABLE)
-        self.state_pub = self.create_publisher(AgentState, AGENT_STATES_TOPIC, LATCHED)
+        self.state_pub = self.create_publisher(AgentState, AGENT_STATES_TOPIC,
+                                              STREAM_LATCHED)
         self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, RELIABLE)
         # Raw subscriptions: the two messages of every tick are decoded by coverage_agents.wire
         # (a few us) instead of rclpy building message objects (43 us and 270 us).

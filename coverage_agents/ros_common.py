@@ -21,11 +21,21 @@ RECORDER_READY_TOPIC = '/coverage/recorder_ready'
 #: Wall seconds one spin_once of a node's loop waits at most for an event.
 SPIN_TIMEOUT = 0.5
 
-#: Commands and odometry: every message matters in lockstep.
-RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+#: Writer history [messages] of every stream: how far a reader (the recorder on a loaded
+#: machine) may fall behind before a reliable KEEP_LAST writer overwrites what it has not
+#: delivered yet: 10 s at 20 Hz. (A depth of 1 lost sim_status and states in the recorder.)
+STREAM_DEPTH = 200
+
+#: Commands, odometry, status: every message matters in lockstep and in the bag.
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
-#: Agent states: a late joiner (a restarted agent) gets each robot's latest state at once.
+#: Agent states and the simulator's status: a late joiner (a restarted agent) gets the
+#: latest at once; every one reaches the recorder.
+STREAM_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: A single value that late joiners need (the recorder's readiness).
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -111,9 +121,11 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
         if rclpy.ok():
             raise
     finally:
-        executor.shutdown()
+        # on_exit first (the recorder closes its bag): nothing after it may keep it from
+        # running, and no callback runs once the loop has ended.
         if nodes and on_exit is not None:
             on_exit(nodes[0])
+        executor.shutdown()
         for n in reversed(nodes):
             n.destroy_node()
         rclpy.try_shutdown()

@@ -9,7 +9,7 @@ import json
 import math
 import sys
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from rosbags.rosbag2 import Reader
 
 from coverage_agents.ros_math import from_stamp, quaternion_to_yaw
+from coverage_agents.validation import StateBounds, state_problem
 from coverage_sim.bagtypes import coverage_typestore
 from coverage_sim.mcap_stream import StreamResult, iter_messages
 from coverage_sim.metrics import ContactCounter, converged_time, coverage_frame, finite_or_none
@@ -45,6 +46,10 @@ class RunData:
     topic_counts: dict[str, int]
     warnings: list[str]
     live: NDArray[np.bool_] | None = None   # (T, n): not dropped by the simulator at tick
+    #: topic -> reason -> samples left out as not what the graph's own publishers send
+    rejected: dict[str, dict[str, int]] = field(default_factory=dict)
+    #: the simulator's last status (counts of what it published, lateness, ...), if any
+    sim_status: dict[str, Any] = field(default_factory=dict)
 
 
 def bag_messages(path: Path, topics: set[str] | None = None
@@ -66,10 +71,13 @@ def bag_messages(path: Path, topics: set[str] | None = None
         counts: dict[str, int] = {}
         msgs = []
         for f in files:
-            for topic, msgtype, _, data in iter_messages(f, result):
-                counts[topic] = counts.get(topic, 0) + 1
-                if topics is None or topic in topics:
-                    msgs.append((topic, msgtype, data))
+            try:
+                for topic, msgtype, _, data in iter_messages(f, result):
+                    counts[topic] = counts.get(topic, 0) + 1
+                    if topics is None or topic in topics:
+                        msgs.append((topic, msgtype, data))
+            except (ValueError, OSError) as err:
+                raise BagError(f'{f}: cannot be read as a rosbag2 MCAP file ({err})') from None
         warning = (f'{path}: the bag was not closed ({exc}); read {result.messages} messages '
                    f'sequentially' + (', the file ends mid-record' if result.truncated else ''))
         return iter(msgs), counts, [warning]
@@ -80,6 +88,8 @@ def bag_messages(path: Path, topics: set[str] | None = None
         try:
             for conn, _, raw in reader.messages(connections=conns):
                 yield conn.topic, conn.msgtype, raw
+        except Exception as err:  # noqa: BLE001 - a damaged file behind a valid index
+            raise BagError(f'{path}: the bag cannot be read ({err})') from None
         finally:
             reader.close()
     return gen(), counts, []
@@ -114,20 +124,29 @@ def read_bag(path: str | Path) -> RunData:
     wanted = {f'/robot_{i}/{kind}' for i in range(n) for kind in ('odom', 'wheel_torques')}
     messages, _, _ = bag_messages(path, wanted | {SIM_STATUS_TOPIC})
     dropped_at: dict[int, list[int]] = {}
+    check = SampleCheck(scenario)
+    last_status: dict[str, Any] = {}
     for topic, msgtype, raw in messages:
-        msg = store.deserialize_cdr(raw, msgtype)
+        try:
+            msg = store.deserialize_cdr(raw, msgtype)
+        except Exception:  # noqa: BLE001 - any decoding failure: a malformed sample
+            check.reject(topic, 'malformed')
+            continue
         if topic == SIM_STATUS_TOPIC:
-            status = json.loads(msg.data)
-            dropped_at[int(status['tick'])] = [int(i) for i in status.get('dropped', [])]
+            status = check.sim_status(msg.data)
+            if status is not None:
+                dropped_at[int(status['tick'])] = [int(i) for i in status.get('dropped', [])]
+                last_status = status
             continue
         i = int(topic.split('/')[1].split('_')[1])
-        k = int(round(from_stamp(msg.header.stamp) * rate))
         if topic.endswith('/odom'):
-            p, q = msg.pose.pose.position, msg.pose.pose.orientation
-            odom[(k, i)] = (p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w),
-                            msg.twist.twist.linear.x, msg.twist.twist.angular.z)
+            sample = check.odometry(topic, msg)
+            if sample is not None:
+                check.keep(topic, odom, (sample[0], i), sample[1])
         else:
-            torques[(k, i)] = (msg.right, msg.left)
+            torque = check.torques(topic, i, msg)
+            if torque is not None:
+                check.keep(topic, torques, (torque[0], i), torque[1])
     if not odom:
         raise BagError(f'{path}: no odometry recorded')
     ticks = sorted({k for k, _ in odom})
@@ -142,7 +161,89 @@ def read_bag(path: str | Path) -> RunData:
     for row, k in enumerate(complete):
         live[row, dropped_at.get(k, [])] = False
     return RunData(scenario=scenario, t=np.array(complete) / rate, states=states, torques=tq,
-                   topic_counts=counts, warnings=warnings, live=live)
+                   topic_counts=counts, warnings=warnings, live=live, rejected=check.rejected,
+                   sim_status=last_status)
+
+
+class SampleCheck:
+    """What the graph's own publishers send, so that foreign samples never reach a metric.
+
+    A sample is left out (and counted per topic and reason) when it holds a non-finite value,
+    a state no robot can have, a wrong frame id, a stamp that is not a tick of the run, or
+    when a sample for the same robot and tick came before it with other values.
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.rate = scenario.control_rate
+        self.last_tick = scenario.ticks
+        self.frame = str(scenario.agent_parameters.get('frame_id', 'world'))
+        self.bounds = StateBounds.for_domain(scenario.domain, math.inf, math.inf)
+        self.rejected: dict[str, dict[str, int]] = {}
+
+    def reject(self, topic: str, reason: str) -> None:
+        """Count one sample of ``topic`` left out for ``reason``."""
+        per_topic = self.rejected.setdefault(topic, {})
+        per_topic[reason] = per_topic.get(reason, 0) + 1
+
+    def tick(self, topic: str, stamp: Any) -> int | None:
+        """The tick of a stamp, or None (counted) when it is not one of the run's ticks."""
+        x = from_stamp(stamp) * self.rate
+        k = int(round(x))
+        if abs(x - k) > 1e-6 or not 0 <= k <= self.last_tick:
+            self.reject(topic, 'stamp not a tick')
+            return None
+        return k
+
+    def odometry(self, topic: str, msg: Any) -> tuple[int, tuple[float, ...]] | None:
+        """(tick, (x, y, theta, v, w)) of a trusted odometry sample, else None (counted)."""
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        values = (p.x, p.y, q.x, q.y, q.z, q.w, msg.twist.twist.linear.x,
+                  msg.twist.twist.angular.z)
+        if not all(math.isfinite(v) for v in values):
+            self.reject(topic, 'non-finite')
+            return None
+        if msg.header.frame_id != self.frame:
+            self.reject(topic, 'wrong frame')
+            return None
+        state = (p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w), msg.twist.twist.linear.x,
+                 msg.twist.twist.angular.z)
+        if state_problem(self.bounds, *state):
+            self.reject(topic, 'no robot state')
+            return None
+        k = self.tick(topic, msg.header.stamp)
+        return None if k is None else (k, state)
+
+    def torques(self, topic: str, robot: int, msg: Any) -> tuple[int, tuple[float, float]] | None:
+        """(tick, (right, left)) of a trusted torque sample, else None (counted)."""
+        if not (math.isfinite(msg.right) and math.isfinite(msg.left)):
+            self.reject(topic, 'non-finite')
+            return None
+        if msg.header.frame_id != f'robot_{robot}/base_link':
+            self.reject(topic, 'wrong frame')
+            return None
+        k = self.tick(topic, msg.header.stamp)
+        return None if k is None else (k, (msg.right, msg.left))
+
+    def keep(self, topic: str, table: dict[tuple[int, int], Any], key: tuple[int, int],
+             value: Any) -> None:
+        """Store a sample unless one for the same robot and tick came first (a second one
+        that disagrees is counted; an identical one, a repeat, is not).
+        """
+        first = table.get(key)
+        if first is None:
+            table[key] = value
+        elif first != value:
+            self.reject(topic, 'conflicts with an earlier sample')
+
+    def sim_status(self, text: str) -> dict[str, Any] | None:
+        """The simulator's status as a mapping, or None (counted) when it is not one."""
+        try:
+            status = json.loads(text)
+            int(status['tick'])
+        except (ValueError, TypeError, KeyError):
+            self.reject(SIM_STATUS_TOPIC, 'malformed')
+            return None
+        return status if isinstance(status, dict) else None
 
 
 @dataclass(frozen=True)
@@ -212,8 +313,38 @@ def summary(data: RunData, metrics: Metrics, **extra: Any) -> dict[str, Any]:
         'dropped_robots': ([] if data.live is None else
                            [int(i) for i in np.nonzero(~data.live.all(axis=0))[0]]),
         'ticks': int(len(metrics.t)),
+        'rejected_samples': {topic: sum(reasons.values())
+                             for topic, reasons in sorted(data.rejected.items())},
+        'rejected_reasons': data.rejected,
+        'messages': message_counts(data),
     }
     out.update(extra)
+    return out
+
+
+def message_counts(data: RunData) -> dict[str, dict[str, int | None]]:
+    """Per recorded topic: messages in the bag, and how many the graph published when that
+    is known (``expected``; None where it is not), from the simulator's count of published
+    ticks: one /clock, sim_status and odometry per robot each; in lockstep with no robot
+    dropped, also one state, status and torque command per robot each.
+    """
+    n = data.scenario.n_robots
+    ticks = data.sim_status.get('published_ticks')
+    lockstep_whole = (data.scenario.mode == 'lockstep' and data.live is not None and
+                      bool(data.live.all()) and not data.sim_status.get('dropped'))
+    expected: dict[str, int | None] = {'/clock': ticks, SIM_STATUS_TOPIC: ticks}
+    for i in range(n):
+        expected[f'/robot_{i}/odom'] = ticks
+        expected[f'/robot_{i}/wheel_torques'] = ticks if lockstep_whole else None
+    per_team = ticks * n if ticks is not None and lockstep_whole else None
+    expected['/coverage/agent_states'] = per_team
+    expected['/coverage/status'] = per_team
+    out: dict[str, dict[str, int | None]] = {}
+    for topic in sorted(set(expected) | set(data.topic_counts)):
+        received = data.topic_counts.get(topic, 0)
+        want = expected.get(topic)
+        out[topic] = {'received': received, 'expected': want,
+                      'missing': None if want is None else max(0, want - received)}
     return out
 
 

@@ -36,6 +36,7 @@ from coverage_agents.ros_common import (
     SIM_STATUS_TOPIC,
     STATES_QOS,
     STATUS_TOPIC,
+    STREAM_LATCHED,
     declare,
     robot_name,
     run_node,
@@ -57,7 +58,7 @@ def topic_list(n: int) -> list[tuple[str, Any, str, QoSProfile]]:
                QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)),
               (AGENT_STATES_TOPIC, AgentState, 'coverage_msgs/msg/AgentState', STATES_QOS),
               (STATUS_TOPIC, CoverageStatus, 'coverage_msgs/msg/CoverageStatus', RELIABLE),
-              (SIM_STATUS_TOPIC, String, 'std_msgs/msg/String', LATCHED),
+              (SIM_STATUS_TOPIC, String, 'std_msgs/msg/String', STREAM_LATCHED),
               (MARKERS_TOPIC, MarkerArray, 'visualization_msgs/msg/MarkerArray', RELIABLE)]
     for i in range(n):
         topics.append((f'/{robot_name(i)}/odom', Odometry, 'nav_msgs/msg/Odometry', RELIABLE))

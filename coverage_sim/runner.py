@@ -26,6 +26,11 @@ CONTAINER_MODULE = 'coverage_agents.agent_container'
 #: With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, rmw_fastrtps (Jazzy) sets Fast DDS'
 #: maxInitialPeersRange to 32: about 32 processes on one host discover each other, no more.
 LOCALHOST_PARTICIPANTS = 32
+#: Wall seconds the recorder gets to close its bag after SIGINT before it is killed: closing
+#: writes the MCAP index and metadata.yaml, a second or two even on a loaded machine.
+RECORDER_CLOSE_TIMEOUT = 120.0
+#: Wall seconds to wait after the last tick for every live agent's answer to it.
+FINAL_ANSWER_TIMEOUT = 10.0
 SIMULATOR_MODULE = 'coverage_sim.simulator_node'
 RECORDER_MODULE = 'coverage_sim.recorder_node'
 
@@ -95,19 +100,24 @@ class Run:
         self.children.append(child)
         return child
 
-    def stop(self, children: list[Child], timeout: float = 10.0) -> None:
-        """SIGINT the given processes, SIGKILL those still alive after ``timeout``."""
+    def stop(self, children: list[Child], timeout: float = 10.0) -> list[Child]:
+        """SIGINT the given processes, SIGKILL those still alive after ``timeout``; returns
+        the ones that had to be killed.
+        """
         for c in children:
             if c.process.poll() is None:
                 c.process.send_signal(signal.SIGINT)
         deadline = time.monotonic() + timeout
+        killed = []
         for c in children:
             try:
                 c.process.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 c.process.kill()
                 c.process.wait()
+                killed.append(c)
             c.log.close()
+        return killed
 
 
 def process_usage(pid: int) -> tuple[float, float] | None:
@@ -305,6 +315,13 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         code = 130
     finally:
         if watcher is not None:
+            if code == 0:
+                # Every live agent answers the last tick before anyone is stopped, so the bag
+                # holds each robot's answer to every tick.
+                watcher.wait_for_answers(int(watcher.sim.get('tick', -1)),
+                                         set(range(n)) - set(dropped) -
+                                         {int(i) for i in watcher.sim.get('dropped', [])},
+                                         FINAL_ANSWER_TIMEOUT)
             watcher.close()
         time.sleep(0.5)  # let the recorder take the last messages
         for c in run.children:
@@ -318,8 +335,15 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         agents = [c for c in run.children if c.role == 'agent']
         others = [c for c in run.children if c.role == 'simulator']
         run.stop(agents + others)
-        run.stop([c for c in run.children if c.role == 'recorder'])
+        recorders = [c for c in run.children if c.role == 'recorder']
+        killed = run.stop(recorders, RECORDER_CLOSE_TIMEOUT)
         signal.signal(signal.SIGTERM, previous_term)
+    bag_closed = (out / 'bag' / 'metadata.yaml').is_file() and not killed
+    if not bag_closed:
+        print('[coverage] ERROR: the recorder did not close the bag'
+              + (f' within {RECORDER_CLOSE_TIMEOUT:.0f} s and was killed' if killed else '')
+              + f'; see {out}/logs/recorder.log', file=sys.stderr)
+        code = code or 1
     wall = time.monotonic() - wall0
     sim_wall = float(watcher.sim.get('wall_s', 0.0)) if watcher is not None else 0.0
     if watcher is not None and 'cpu_s' in watcher.sim:   # it reports its own, it has exited
@@ -336,6 +360,8 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                    'real_time_factor': result['sim_time_s'] / sim_wall if sim_wall > 0 else None,
                    'dropped_robots': sorted(set(dropped) | set(result['dropped_robots'])),
                    'restarted_robots': sorted(set(restarted)),
+                   'bag_closed': bag_closed,
+                   'recorder_exit_code': recorders[0].process.returncode if recorders else None,
                    'robots_per_process': robots_per_process,
                    # CPU seconds and peak RSS [MB] per role, of the processes alive at the end.
                    'processes': {role: {'cpu_s': u['cpu_s'],
@@ -344,6 +370,11 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                                         'count': len(u['peak_mb']), 'robots': u['robots']}
                                  for role, u in usage_by_role.items()},
                    'exit_code': code})
+    missing = {t: c['missing'] for t, c in result['messages'].items() if c['missing']}
+    if missing:
+        print(f'[coverage] WARNING: messages missing from the bag (expected - recorded): '
+              f'{missing}', file=sys.stderr)
+    result['messages_missing'] = sum(missing.values())
     (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
     rtf = result['real_time_factor']
     print(f'[coverage] done in {wall:.1f} s wall (real-time factor '
@@ -366,7 +397,12 @@ class ProgressWatcher:
         from rclpy.context import Context
         from std_msgs.msg import String
 
-        from coverage_agents.ros_common import LATCHED, RELIABLE, SIM_STATUS_TOPIC, STATUS_TOPIC
+        from coverage_agents.ros_common import (
+            RELIABLE,
+            SIM_STATUS_TOPIC,
+            STATUS_TOPIC,
+            STREAM_LATCHED,
+        )
         self.rclpy = rclpy
         self.context = Context()
         rclpy.init(context=self.context, args=[])
@@ -375,16 +411,30 @@ class ProgressWatcher:
         self.executor.add_node(self.node)
         self.duration = scenario.duration
         self.errors: dict[int, float] = {}
+        self.answered: dict[int, int] = {}     # robot -> newest tick its status describes
         self.sim: dict[str, Any] = {}
         self.node.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE)
         self.node.create_subscription(String, SIM_STATUS_TOPIC,
-                                      lambda m: self.sim.update(json.loads(m.data)), LATCHED)
+                                      lambda m: self.sim.update(json.loads(m.data)),
+                                      STREAM_LATCHED)
         self.last_print = 0.0
         self.show = show
 
     def on_status(self, msg: Any) -> None:
-        """Keep each robot's latest position error."""
+        """Keep each robot's latest position error and tick."""
         self.errors[msg.robot_id] = msg.position_error
+        self.answered[msg.robot_id] = max(msg.tick, self.answered.get(msg.robot_id, -1))
+
+    def wait_for_answers(self, tick: int, robots: set[int], timeout: float) -> bool:
+        """Spin until every robot of ``robots`` has reported ``tick`` (or ``timeout`` wall
+        seconds passed); True when they all did.
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(self.answered.get(i, -1) >= tick for i in robots):
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return False
 
     def poll(self, seconds: float) -> None:
         """Spin for ``seconds`` and redraw the progress line (at most every 0.5 s)."""

@@ -47,6 +47,7 @@ from coverage_agents.ros_common import (
     RECORDER_READY_TOPIC,
     RELIABLE,
     SIM_STATUS_TOPIC,
+    STREAM_LATCHED,
     declare,
     robot_name,
     run_node,
@@ -142,6 +143,7 @@ class Simulator(Node):
         self.published_wall: dict[int, float] = {}          # tick -> wall time of its odometry
         self.lateness = np.zeros(int(LATENESS_MAX / LATENESS_BIN) + 1, dtype=np.int64)
         self.commands_expected = 0
+        self.published_ticks: set[int] = set()              # ticks whose odometry went out
         self.counter = ContactCounter(np.full(n, radius), self.domain)
         self.tick = 0
         self.torques = np.zeros((n, 2))
@@ -167,7 +169,7 @@ class Simulator(Node):
                                                           reliability=ReliabilityPolicy.RELIABLE))
         self.odom_pubs = [self.create_publisher(Odometry, f'/{robot_name(i)}/odom', RELIABLE)
                           for i in range(n)]
-        self.status_pub = self.create_publisher(String, SIM_STATUS_TOPIC, LATCHED)
+        self.status_pub = self.create_publisher(String, SIM_STATUS_TOPIC, STREAM_LATCHED)
         for i in range(n):
             self.create_subscription(WheelTorques, f'/{robot_name(i)}/wheel_torques',
                                      lambda msg, i=i: self.on_torques(i, msg), RELIABLE)
@@ -345,6 +347,7 @@ class Simulator(Node):
         t = self.tick * self.dt
         stamp = to_time(t)
         self.published_wall[self.tick] = time.monotonic()
+        self.published_ticks.add(self.tick)
         if len(self.published_wall) > 20 * self.rate:   # keep the last 10 s of ticks
             horizon = self.tick - 10 * self.rate
             self.published_wall = {k: w for k, w in self.published_wall.items() if k >= horizon}
@@ -370,7 +373,7 @@ class Simulator(Node):
         self.status_pub.publish(String(data=json.dumps({
             't': t, 'tick': self.tick, 'collisions': self.counter.collisions,
             'boundary_exits': self.counter.boundary_exits, 'dropped': sorted(self.dropped),
-            'rejected': self.rejected,
+            'rejected': self.rejected, 'published_ticks': len(self.published_ticks),
             'command_timeouts': self.command_timeouts, 'ticks_behind': self.ticks_behind,
             'stopped': np.nonzero(self.stopped)[0].tolist(),
             'lateness': self.lateness_summary(),

@@ -1,0 +1,189 @@
+"""Nothing lost, nothing trusted: foreign and absurd samples change no result, every bag of a
+finished run is closed with every message in it, an unreadable bag is named."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from coverage_msgs.msg import AgentState
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+
+from coverage_agents.ros_common import LATCHED, RELIABLE, to_time
+from coverage_sim.analysis import read_bag
+from ros_helpers import ROOT, coverage, executable, private_domain, ros_env
+
+pytestmark = pytest.mark.ros
+S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
+RUN = ['--no-progress', '--seed', '4', '--set', 'robots.count=5', '--duration', '4']
+ABSURD = [1e308, -1e308, 1e150, -1e150]
+
+
+class Intruder:
+    """A foreign participant on the run's domain: it publishes well-formed messages with
+    current stamps (read from /robot_0/odom) that no robot of the run would send.
+    """
+
+    def __init__(self, domain: int) -> None:
+        import os
+        os.environ['ROS_DOMAIN_ID'] = str(domain)
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node('intruder', context=self.ctx)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.states = self.node.create_publisher(AgentState, '/coverage/agent_states', LATCHED)
+        self.odom = self.node.create_publisher(Odometry, '/robot_1/odom', RELIABLE)
+        self.stamp = None
+        self.node.create_subscription(Odometry, '/robot_0/odom', self.on_odom, RELIABLE)
+        self.sent = 0
+
+    def on_odom(self, msg: Odometry) -> None:
+        if msg.header.frame_id == 'world':
+            self.stamp = msg.header.stamp
+
+    def publish_round(self, k: int) -> None:
+        if self.stamp is None:
+            return
+        value = ABSURD[k % len(ABSURD)]
+        for robot, fields in ((3, dict(x=value, y=1.0, radius=0.08)),
+                              (2, dict(x=1.0, y=1.0, radius=value)),
+                              (4, dict(x=1.0, y=1.0, radius=0.08, v=value, w=value))):
+            msg = AgentState(robot_id=robot, name=f'robot_{robot}', theta=0.0, **fields)
+            msg.header.stamp = self.stamp
+            msg.header.frame_id = 'world'
+            self.states.publish(msg)
+        wrong_frame = AgentState(robot_id=1, name='robot_1', x=0.1, y=0.1, radius=0.08)
+        wrong_frame.header.stamp, wrong_frame.header.frame_id = self.stamp, 'map'
+        self.states.publish(wrong_frame)
+        for frame, x in (('world', math.nan), ('map', 0.5)):   # NaN pose, wrong frame
+            odom = Odometry()
+            odom.header.stamp, odom.header.frame_id = self.stamp, frame
+            odom.pose.pose.position.x, odom.pose.pose.position.y = x, 0.5
+            odom.pose.pose.orientation.w = 1.0
+            self.odom.publish(odom)
+        self.sent += 1
+
+    def run_beside(self, proc: subprocess.Popen, timeout: float = 240.0) -> None:
+        deadline = time.monotonic() + timeout
+        k = 0
+        while proc.poll() is None and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+            self.publish_round(k)
+            k += 1
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def test_foreign_and_absurd_samples_leave_every_result_as_without_them(tmp_path):
+    clean = tmp_path / 'clean'
+    res = coverage(['run', S1, '--out', str(clean), *RUN], private_domain())
+    assert res.returncode == 0, res.stdout + res.stderr
+
+    dirty = tmp_path / 'dirty'
+    domain = private_domain()
+    proc = subprocess.Popen([str(executable('coverage')), 'run', S1, '--out', str(dirty), *RUN],
+                            env=ros_env(domain), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    intruder = Intruder(domain)
+    try:
+        intruder.run_beside(proc)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        intruder.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert intruder.sent > 20
+    a, b = (json.loads((d / 'summary.json').read_text()) for d in (clean, dirty))
+    assert b['dropped_robots'] == [] and 'exited' not in err        # no agent died
+    # The swarm moved exactly as without the intruder (lockstep is deterministic) ...
+    assert np.array_equal(read_bag(clean).states, read_bag(dirty).states)
+    # ... and the analysis of the bag that recorded the foreign samples says the same.
+    for key in ('mse_initial', 'mse_final', 'H_final', 'min_pair_distance_m', 'collisions',
+                'ticks'):
+        assert a[key] == b[key], key
+    # every foreign odometry the recorder took is counted (it publishes until the run ends)
+    reasons = b['rejected_reasons']['/robot_1/odom']
+    assert set(reasons) == {'non-finite', 'wrong frame'}
+    assert 20 < reasons['non-finite'] <= intruder.sent
+    assert abs(reasons['non-finite'] - reasons['wrong frame']) <= 1
+    assert '/robot_1/odom' not in a['rejected_samples']
+    logs = (dirty / 'logs' / 'robot_0.log').read_text()
+    # named, throttled to one line per kind every 2 s
+    assert re.search(r'rejected agent state of robot [234]: (position|radius|speed)', logs)
+
+
+def test_a_run_on_a_busy_machine_closes_its_bag_with_every_message(tmp_path):
+    burners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+               for _ in range(2)]
+    try:
+        out = tmp_path / 'busy'
+        res = coverage(['run', S1, '--out', str(out), *RUN], private_domain())
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
+    assert res.returncode == 0, res.stdout + res.stderr
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['bag_closed'] is True and summary['recorder_exit_code'] == 0
+    ticks = summary['ticks']
+    assert ticks == 81
+    graph = ['/clock', '/coverage/sim_status', '/coverage/agent_states', '/coverage/status',
+             *(f'/robot_{i}/{kind}' for i in range(5) for kind in ('odom', 'wheel_torques'))]
+    for topic in graph:
+        count = summary['messages'][topic]
+        assert count['expected'] is not None, topic
+        assert count['received'] == count['expected'], (topic, count)
+    assert summary['messages']['/coverage/status']['expected'] == 5 * ticks
+    assert summary['messages_missing'] == 0
+
+
+def test_analyze_names_a_bag_that_cannot_be_read(tmp_path):
+    bag = tmp_path / 'run' / 'bag'
+    bag.mkdir(parents=True)
+    (bag / 'bag.mcap').write_bytes(bytes(range(256)) * 20)
+    res = subprocess.run([str(executable('coverage')), 'analyze', str(tmp_path / 'run')],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert 'Traceback' not in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'bag.mcap' in lines[0] and 'MCAP' in lines[0]
+
+
+def test_analysis_rejects_stamps_off_the_tick_grid_and_conflicting_repeats():
+    from coverage_sim.analysis import SampleCheck
+    from coverage_sim.scenario import load_scenario
+    check = SampleCheck(load_scenario(S1))
+    odom = Odometry()
+    odom.header.frame_id = 'world'
+    odom.pose.pose.orientation.w = 1.0
+    odom.pose.pose.position.x = 0.5
+    odom.header.stamp = to_time(0.05)
+    assert check.odometry('/robot_0/odom', odom)[0] == 1
+    odom.header.stamp = to_time(0.0731)
+    assert check.odometry('/robot_0/odom', odom) is None            # not a tick
+    odom.header.stamp = to_time(1e6)
+    assert check.odometry('/robot_0/odom', odom) is None            # beyond the run
+    odom.header.stamp = to_time(0.05)
+    odom.pose.pose.position.x = 1e150
+    assert check.odometry('/robot_0/odom', odom) is None            # no robot is there
+    table = {}
+    check.keep('/robot_0/odom', table, (1, 0), (0.5,))
+    check.keep('/robot_0/odom', table, (1, 0), (0.5,))              # a repeat: no conflict
+    check.keep('/robot_0/odom', table, (1, 0), (0.7,))              # disagrees: rejected
+    assert table == {(1, 0): (0.5,)}
+    assert check.rejected['/robot_0/odom'] == {'stamp not a tick': 2, 'no robot state': 1,
+                                               'conflicts with an earlier sample': 1}
