@@ -21,11 +21,21 @@ RECORDER_READY_TOPIC = '/coverage/recorder_ready'
 #: Wall seconds one spin_once of a node's loop waits at most for an event.
 SPIN_TIMEOUT = 0.5
 
-#: Commands and odometry: every message matters in lockstep.
-RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+#: Writer history [messages] of every stream: how far a reader (the recorder on a loaded
+#: machine) may fall behind before a reliable KEEP_LAST writer overwrites what it has not
+#: delivered yet: 10 s at 20 Hz. (A depth of 1 lost sim_status and states in the recorder.)
+STREAM_DEPTH = 200
+
+#: Commands, odometry, status: every message matters in lockstep and in the bag.
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
-#: Agent states: a late joiner (a restarted agent) gets each robot's latest state at once.
+#: Agent states and the simulator's status: a late joiner (a restarted agent) gets the
+#: latest at once; every one reaches the recorder.
+STREAM_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: A single value that late joiners need (the recorder's readiness).
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -70,12 +80,18 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     ``spin()`` runs no timers and ignores SIGINT in rclpy 7.1.6, so it is driven by
     ``spin_once`` in a loop, which runs steady-clock timers and ends on SIGINT/SIGTERM.
     """
+    import os
     import sys
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
 
+    # Asynchronous publication: publish() hands the sample to Fast DDS' sender thread instead
+    # of writing to every reader in the caller's thread (an AgentState to 19 readers blocked
+    # for 1.2 ms; 60 us asynchronous). Set before the participant exists; a caller's own
+    # setting wins.
+    os.environ.setdefault('RMW_FASTRTPS_PUBLICATION_MODE', 'ASYNCHRONOUS')
     rclpy.init(args=args)
     executor = EventsExecutor()
     nodes: list[Any] = []
@@ -105,9 +121,11 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
         if rclpy.ok():
             raise
     finally:
-        executor.shutdown()
+        # on_exit first (the recorder closes its bag): nothing after it may keep it from
+        # running, and no callback runs once the loop has ended.
         if nodes and on_exit is not None:
             on_exit(nodes[0])
+        executor.shutdown()
         for n in reversed(nodes):
             n.destroy_node()
         rclpy.try_shutdown()
