@@ -171,7 +171,10 @@ class AgentCore:
             gx, gy, repulsing, speed = avoidance.potential(
                 (own.x, own.y), own.theta, target, others_xy, own.robot_id,
                 [s.robot_id for s in neighbours], cfg)
-        command = kinematic_law(own.x, own.y, own.theta, target, cfg.k_v, cfg.k_w, (gx, gy),
+        goal = target
+        if cfg.avoidance == 'barrier':   # steer where the barrier constraints let it go
+            goal = avoidance.barrier_goal((own.x, own.y), target, others_xy, cfg)
+        command = kinematic_law(own.x, own.y, own.theta, goal, cfg.k_v, cfg.k_w, (gx, gy),
                                 reversing=cfg.reversing_heading,
                                 heading_radius=cfg.heading_radius)
         if speed is not None:

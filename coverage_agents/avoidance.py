@@ -10,7 +10,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from coverage_agents.barrier import BarrierResult, filter_speed, speed_constraints
+from coverage_agents.barrier import (
+    BarrierResult,
+    filter_speed,
+    safe_velocity,
+    speed_constraints,
+    velocity_constraints,
+)
 from coverage_agents.config import AgentConfig
 from coverage_agents.control import (
     implicit_repulsion,
@@ -64,4 +70,21 @@ def barrier(position: Sequence[float], theta: float, others: Sequence[Sequence[f
     near = detected(position, others, config)
     constraints = speed_constraints(position, theta, [others[k] for k in near], config.domain,
                                     config.radius, config.barrier_margin, config.barrier_gain)
-    return filter_speed(v_desired, constraints, config.v_max)
+    return filter_speed(v_desired, constraints, config.v_max,
+                        edges=len(config.domain.vertices))
+
+
+def barrier_goal(position: Sequence[float], target: Sequence[float],
+                 others: Sequence[Sequence[float]], config: AgentConfig) -> tuple[float, float]:
+    """Where the coverage law should steer in the barrier mode: p + u / k_v, u the planar
+    velocity nearest the coverage law's -k_v (p - C) that the barrier constraints allow
+    (:func:`~coverage_agents.barrier.safe_velocity`). A robot whose centroid lies behind a
+    neighbour then turns to slide past it instead of pushing against the filter forever.
+    """
+    near = detected(position, others, config)
+    cons = velocity_constraints(position, [others[k] for k in near], config.domain,
+                                config.radius, config.barrier_margin, config.barrier_gain)
+    px, py = float(position[0]), float(position[1])
+    ux, uy = safe_velocity(-config.k_v * (px - float(target[0])),
+                           -config.k_v * (py - float(target[1])), cons)
+    return px + ux / config.k_v, py + uy / config.k_v

@@ -5,7 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from coverage_agents.barrier import filter_speed, speed_constraints
+from coverage_agents.barrier import (
+    filter_speed,
+    safe_velocity,
+    speed_constraints,
+    velocity_constraints,
+)
 from coverage_agents.geometry import ConvexDomain
 
 R, MARGIN, GAIN = 0.13, 0.01, 5.0
@@ -54,17 +59,44 @@ def test_in_the_safe_set_standing_still_is_always_allowed():
         assert abs(res.v) <= 0.2
 
 
-def test_an_unsafe_state_gives_a_finite_bounded_speed_never_an_error():
-    # squeezed between two robots closer than D, heading along the line: conflicting
+def test_an_unsafe_state_is_kept_from_getting_worse_never_an_error():
+    # squeezed between two robots closer than D, heading along the line: standing still is
+    # allowed (dh/dt >= 0), moving toward either is not
     cons = speed_constraints((1.0, 1.0), 0.0, [(1.2, 1.0), (0.8, 1.0)], SQUARE, R, MARGIN,
                              GAIN)
     res = filter_speed(0.2, cons, v_max=0.2)
-    assert res.lower > res.upper
-    assert math.isfinite(res.v) and abs(res.v) <= 0.2
-    # perpendicular to a violated pair: no speed helps it, the constraint is left out
+    assert res.lower <= 0.0 <= res.upper and res.v == 0.0
+    assert filter_speed(-0.2, cons, v_max=0.2).v == 0.0
+    # too close to an edge while driving along it: no speed is demanded of it
+    along = speed_constraints((0.135, 1.0), math.pi / 2 + 0.01, [], SQUARE, R, MARGIN, GAIN)
+    assert filter_speed(-0.1, along, v_max=0.2).v == pytest.approx(-0.1)
+    # perpendicular to a violated pair: the constraint does not involve v
     side = speed_constraints((1.0, 1.0), math.pi / 2, [(1.2, 1.0)], None, R, MARGIN, GAIN)
-    assert side[0][0] == pytest.approx(0.0, abs=1e-15) and side[0][1] > 0
+    assert side[0][0] == pytest.approx(0.0, abs=1e-15)
     assert filter_speed(0.1, side, v_max=0.2).v == 0.1
+
+
+def test_the_safe_velocity_is_the_nearest_allowed_one():
+    # a neighbour straight ahead (+x) at the safe distance: the way through is blocked, the
+    # sideways part of the wish stays (the robot slides past)
+    cons = velocity_constraints((1.0, 1.0), [(1.0 + SAFE, 1.0)], None, R, MARGIN, GAIN)
+    assert safe_velocity(0.2, 0.1, cons) == pytest.approx((0.0, 0.1), abs=1e-12)
+    assert safe_velocity(-0.2, 0.1, cons) == (-0.2, 0.1)       # allowed: unchanged
+    # in a corner at the margin: both edges block, the vertex (0, 0) of the two lines
+    corner = velocity_constraints((R + MARGIN, R + MARGIN), [], SQUARE, R, MARGIN, GAIN)
+    assert safe_velocity(-0.1, -0.3, corner) == pytest.approx((0.0, 0.0), abs=1e-12)
+    rng = np.random.default_rng(5)
+    grid = [(x, y) for x in np.linspace(-0.4, 0.4, 81) for y in np.linspace(-0.4, 0.4, 81)]
+    for _ in range(200):
+        p = rng.uniform(R + MARGIN, 2.0 - R - MARGIN, 2)
+        others = [q for q in rng.uniform(0.0, 2.0, (5, 2)) if math.dist(p, q) >= SAFE]
+        cons = velocity_constraints(p, others, SQUARE, R, MARGIN, GAIN)
+        want = rng.uniform(-0.3, 0.3, 2)
+        ux, uy = safe_velocity(*want, cons)
+        assert all(ax * ux + ay * uy >= b - 1e-9 for ax, ay, b, _ in cons)
+        best = min(math.dist(g, want) for g in grid
+                   if all(ax * g[0] + ay * g[1] >= b for ax, ay, b, _ in cons))
+        assert math.dist((ux, uy), want) <= best + 1e-9   # no allowed grid point is nearer
 
 
 def test_two_robots_driven_at_each_other_stop_short_of_the_safe_distance():
