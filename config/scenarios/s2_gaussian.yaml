@@ -26,6 +26,7 @@ controller:             # agent parameters; the model defaults to the robot abov
   k_w: 6.0
   k_torque: 10.0
   avoidance: false
+  heading_radius: 0.035     # [m] within 1 cm of its centroid |w_d| <= 2.7 rad/s (README)
 simulator:
   mode: lockstep
   substeps: 10
