@@ -162,6 +162,7 @@ class AgentCore:
         dt = cfg.period if dt is None else dt
         if not 0.0 < dt <= MAX_GAP_PERIODS * cfg.period:
             self._previous = None   # no derivative across a gap (or a clock that went back)
+            dt = cfg.period         # and the next tick is expected after one period
         # Avoidance hook (coverage_agents/avoidance.py): the potential enters the errors.
         others_xy = [(s.x, s.y) for s in neighbours]
         gx = gy = 0.0
@@ -193,11 +194,11 @@ class AgentCore:
             safe = avoidance.barrier((own.x, own.y), own.theta, others_xy, v_d, cfg)
             v_d, repulsing = safe.v, safe.active
         command = replace(command, v=v_d, w=w_d)
-        # The ramp spans the coming tick (nominal period); a backward difference the last one.
-        ramp = cfg.velocity_reference == 'ramp'
+        # The ramp spans the coming tick, as long as the measured last one (a backward
+        # difference spans the last one).
         ref_v, ref_w, dv_d, dw_d = velocity_reference(
-            self._previous[:2] if self._previous else None, (v_d, w_d), (own.v, own.w),
-            cfg.period if ramp else dt, ramp=ramp)
+            self._previous[:2] if self._previous else None, (v_d, w_d), (own.v, own.w), dt,
+            ramp=cfg.velocity_reference == 'ramp')
         self._previous = (v_d, w_d, command.theta_d)
         tau_r, tau_l = computed_torque(cfg.model, own.v, own.w, ref_v, ref_w, dv_d, dw_d,
                                        cfg.k_torque)

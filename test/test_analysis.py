@@ -104,7 +104,11 @@ def test_reproduce_report_has_every_case_and_its_figures(tmp_path):
         png = (tmp_path / 'rep' / case / 'figures' / 'panels.png').read_bytes()
         assert png.startswith(PNG)
     assert '± ' in text    # two seeds: mean and spread
-    assert (tmp_path / 'rep' / 'report.html').read_text().count('<tr>') == 7
+    # coverage and motion tables (header + a row per case), the side-by-side table (header +
+    # potential and barrier for both examples) and the two figure pairs (header + 2 rows)
+    rows = (tmp_path / 'rep' / 'report.html').read_text().count('<tr>')
+    assert rows == 2 * (1 + len(CASES)) + (1 + 4) + 2 * 3
+    assert text.count('<img') == 0 and '| s3_bimodal | barrier |' in text
     body = readme.read_text()
     assert README_BEGIN in body and README_END in body and '| s3_bimodal |' in body
     assert (tmp_path / 'docs' / 's3_bimodal_panels.png').is_file()
