@@ -42,7 +42,9 @@ def test_a_killed_agent_is_dropped_and_the_rest_converge_without_it(tmp_path, mo
     assert summary['dropped_robots'] == [2]
     assert 'robot_2 exited' in res.stderr
     data = read_bag(out)
-    assert len(data.t) == 241                        # the simulator never deadlocked
+    assert data.t[-1] == 12.0                        # the simulator never deadlocked
+    if mode == 'lockstep':
+        assert len(data.t) == 241
     k = first_dropped_tick(data, 2)
     assert 2.0 <= data.t[k] <= 5.0                   # dropped within its timeout
     # The dead robot stays where it stopped.
