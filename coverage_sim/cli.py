@@ -27,7 +27,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument('--robots-per-process', type=int, default=1, metavar='K',
                      help='container mode: K agent nodes per process (default 1)')
     run.add_argument('--fault', action='append', default=[], metavar='ACTION:TARGET@T',
-                     help='inject a fault at sim time T: kill (SIGKILL), term (SIGTERM) or '
+                     help='inject a fault at sim time T: kill (SIGKILL), term (SIGTERM), '
+                          'stop (SIGSTOP), cont (SIGCONT) or '
                           'restart robot_<i>, simulator or recorder, e.g. kill:robot_2@3')
     ana = sub.add_parser('analyze', help='metrics of a recorded run (a run dir or a bag)')
     ana.add_argument('path')

@@ -106,6 +106,7 @@ class Run:
         """
         for c in children:
             if c.process.poll() is None:
+                c.process.send_signal(signal.SIGCONT)   # a stopped process cannot exit
                 c.process.send_signal(signal.SIGINT)
         deadline = time.monotonic() + timeout
         killed = []
@@ -173,9 +174,14 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0
     return paths
 
 
+FAULT_SIGNALS = {'kill': signal.SIGKILL, 'term': signal.SIGTERM, 'stop': signal.SIGSTOP,
+                 'cont': signal.SIGCONT}
+
+
 @dataclass(frozen=True)
 class Fault:
-    """A fault to inject: ``kill`` (SIGKILL), ``term`` (SIGTERM) or ``restart`` a process
+    """A fault to inject: ``kill`` (SIGKILL), ``term`` (SIGTERM), ``stop`` (SIGSTOP: the
+    process freezes, as a starved computer does), ``cont`` (SIGCONT) or ``restart`` a process
     (``robot_<i>``, ``simulator`` or ``recorder``; restart: agents only) at sim time ``t``.
     """
 
@@ -192,8 +198,9 @@ class Fault:
             t = float(when)
         except ValueError:
             raise ValueError(f'--fault {text!r} must look like kill:robot_2@3.0') from None
-        if action not in ('kill', 'term', 'restart'):
-            raise ValueError(f'--fault {text!r}: action must be kill, term or restart')
+        if action not in FAULT_SIGNALS and action != 'restart':
+            raise ValueError(f'--fault {text!r}: action must be kill, term, stop, cont or '
+                             f'restart')
         agents = {f'robot_{i}' for i in range(n)}
         if target not in agents | {'simulator', 'recorder'}:
             raise ValueError(f'--fault {text!r}: target must be robot_0..robot_{n - 1}, '
@@ -288,8 +295,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                         start_agents(group)
                         restarted.extend(group)
                 for c in live if fault.action != 'restart' else []:
-                    c.process.send_signal(signal.SIGKILL if fault.action == 'kill'
-                                          else signal.SIGTERM)
+                    c.process.send_signal(FAULT_SIGNALS[fault.action])
             sim_rc = simulator.process.poll()
             if recorder.process.poll() is not None:
                 print(f'\n[coverage] ERROR: the recorder exited with code '

@@ -1,0 +1,162 @@
+"""Real time that holds: a starved agent's robot stops instead of running away, a silent
+robot is stopped by the driver's command timeout, a robot's own echoes are no impostor."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+
+import numpy as np
+import pytest
+import rclpy
+from coverage_msgs.msg import AgentState, WheelTorques
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+from std_msgs.msg import String
+
+from coverage_agents.ros_common import (
+    LATCHED,
+    RELIABLE,
+    SIM_STATUS_TOPIC,
+    STREAM_LATCHED,
+)
+from coverage_agents.ros_math import from_stamp
+from coverage_sim.analysis import bag_messages, read_bag
+from coverage_sim.bagtypes import coverage_typestore
+from ros_helpers import ROOT, coverage, executable, private_domain, ros_env, stop
+
+pytestmark = pytest.mark.ros
+S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
+RT = ['--no-progress', '--seed', '4', '--set', 'robots.count=5', '--mode', 'realtime']
+
+
+def sim_statuses(run_dir):
+    store = coverage_typestore()
+    messages, _, _ = bag_messages(run_dir / 'bag', {SIM_STATUS_TOPIC})
+    return [json.loads(store.deserialize_cdr(raw, kind).data) for _, kind, raw in messages]
+
+
+def test_a_frozen_agent_s_robot_is_stopped_and_the_swarm_stays_sound(tmp_path):
+    out = tmp_path / 'frozen'
+    res = coverage(['run', S1, '--out', str(out), *RT, '--duration', '10',
+                    '--fault', 'stop:robot_2@3', '--fault', 'cont:robot_2@4'], private_domain())
+    assert res.returncode == 0, res.stdout + res.stderr
+    summary = json.loads((out / 'summary.json').read_text())
+    statuses = sim_statuses(out)
+    stopped_ticks = [s['tick'] for s in statuses if 2 in s['stopped']]
+    # frozen for 1 s of sim time: the driver stopped the robot within its command timeout
+    # (0.1 s) and let it go again once the agent answered
+    assert stopped_ticks and 3.0 <= stopped_ticks[0] / 20 <= 3.6
+    assert len(stopped_ticks) >= 10 and stopped_ticks[-1] / 20 <= 6.0
+    data = read_bag(out)
+    rows = np.isin(np.rint(data.t * 20).astype(int), stopped_ticks)
+    assert np.all(data.states[rows, 2, 3:5] == 0.0)        # v = w = 0 while stopped
+    assert np.abs(data.states[:, :, 3]).max() < 1.0        # no runaway: |v| < 1 m/s
+    assert np.abs(data.states[:, :, 4]).max() < 50.0       # |w| well inside the bounds
+    assert summary['collisions'] == 0 and summary['dropped_robots'] == []
+    assert summary['mse_final'] < 1e-3                     # covering again after it thawed
+    assert statuses[-1]['command_timeouts'] >= 1
+
+
+class Driver:
+    """A test node: answers the simulator's odometry of robot 0 with torques, then falls
+    silent; records the odometry and the simulator's status."""
+
+    def __init__(self, domain: int, answers: int) -> None:
+        import os
+        os.environ['ROS_DOMAIN_ID'] = str(domain)
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node('driver_probe', context=self.ctx)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.answers = answers
+        self.odoms: list[Odometry] = []
+        self.status: dict = {}
+        self.pub = self.node.create_publisher(WheelTorques, '/robot_0/wheel_torques', RELIABLE)
+        self.node.create_subscription(Odometry, '/robot_0/odom', self.on_odom, RELIABLE)
+        self.node.create_subscription(String, SIM_STATUS_TOPIC,
+                                      lambda m: self.status.update(json.loads(m.data)),
+                                      STREAM_LATCHED)
+        self.states = self.node.create_publisher(AgentState, '/coverage/agent_states', LATCHED)
+
+    def on_odom(self, msg: Odometry) -> None:
+        self.odoms.append(msg)
+        if len(self.odoms) <= self.answers:
+            cmd = WheelTorques(right=0.002, left=0.002)
+            cmd.header.stamp = msg.header.stamp
+            cmd.header.frame_id = 'robot_0/base_link'
+            self.pub.publish(cmd)
+
+    def spin_until(self, predicate, timeout: float) -> bool:
+        import time
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return False
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_path):
+    domain = private_domain()
+    log = tmp_path / 'sim.log'
+    with open(log, 'wb') as sink:
+        sim = subprocess.Popen([str(executable('simulator')), '--ros-args',
+                                '-p', 'robot_count:=1', '-p', 'mode:=realtime',
+                                '-p', 'startup_timeout:=2.0', '-p', 'settle_time:=0.0'],
+                               stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    driver = Driver(domain, answers=10)
+    try:
+        assert driver.spin_until(lambda: len(driver.odoms) >= 40, 30.0)
+    finally:
+        driver.close()
+        stop(sim)
+    v = [o.twist.twist.linear.x for o in driver.odoms]
+    t = [from_stamp(o.header.stamp) for o in driver.odoms]
+    assert max(v[:12]) > 0.0                            # it drove while commanded
+    last_answer = t[9]
+    late = [vi for ti, vi in zip(t, v) if ti > last_answer + 0.1 + 0.05 + 1e-9]
+    assert late and all(vi == 0.0 for vi in late)       # stopped within the timeout
+    assert driver.status['command_timeouts'] >= 1 and driver.status['stopped'] == [0]
+    assert 'stopped: their latest command is older than 0.1 s' in log.read_text()
+
+
+def test_a_robots_own_echoes_are_no_duplicate_but_an_impostor_is(tmp_path):
+    out = tmp_path / 'echo'
+    domain = private_domain()
+    proc = subprocess.Popen([str(executable('coverage')), 'run', S1, '--out', str(out), *RT,
+                             '--duration', '6'], env=ros_env(domain), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    driver = Driver(domain, answers=0)      # listens only; publishes the impostor's states
+    sent = 0
+    try:
+        while proc.poll() is None and len(driver.odoms) < 100:
+            driver.executor.spin_once(timeout_sec=0.05)
+            if len(driver.odoms) > 40 and sent < 20:    # from t = 2 s: robot 1's id, elsewhere
+                msg = AgentState(robot_id=1, name='robot_1', x=0.3, y=1.7, theta=0.0,
+                                 radius=0.08)
+                msg.header.stamp = driver.odoms[-1].header.stamp
+                msg.header.frame_id = 'world'
+                driver.states.publish(msg)
+                sent += 1
+        _, err = proc.communicate(timeout=120)
+    finally:
+        driver.close()
+        if proc.poll() is None:
+            stop(proc)
+    assert proc.returncode == 0, err
+    assert sent == 20
+    logs = {i: (out / 'logs' / f'robot_{i}.log').read_text() for i in range(5)}
+    assert 'duplicate robot id' in logs[1]
+    # the others received their own states back, in real time often after a newer one
+    for i in (0, 2, 3, 4):
+        assert 'duplicate robot id' not in logs[i], logs[i]
+    assert math.isfinite(json.loads((out / 'summary.json').read_text())['mse_final'])
