@@ -8,8 +8,14 @@ and markdown into DIR, each a median over repeats with its spread, all in one ru
 4. the transport ceiling: a bare rclpy swarm of N processes publishing at rate f to one
    shared topic and subscribed to it, receptions per second and CPU per reception;
 5. the ROS system end to end: lockstep real-time factor, wall time per tick, receptions per
-   second, CPU per tick by role and peak memory, one process per robot and in container mode;
-   and a figure of the real-time factor against N.
+   second, CPU per tick by role in steady state (start-up excluded) and peak memory, one
+   process per robot and in container mode; and a figure of the real-time factor against N;
+6. real time: s3_bimodal on the wall clock per N (and seed): real-time factor, command
+   lateness (p50, p99, max; the share within one period), command timeouts, collisions,
+   boundary exits, final MSE and the largest |w|.
+
+A table that fails (a child that hangs past its timeout is ended by its PID) writes why into
+DIR/<table>.failed.txt; the other tables are still measured and written.
 """
 
 from __future__ import annotations
@@ -200,11 +206,18 @@ def transport(n: int, rate: float, seconds: float, executor: str,
                                executor, str(start_at)], env=env, stdout=subprocess.PIPE,
                               text=True) for _ in range(n)]
     total = cpu = 0.0
-    for p in procs:
-        out, _ = p.communicate(timeout=120 + seconds)
-        got, used = out.split()
-        total += float(got)
-        cpu += float(used)
+    deadline = time.monotonic() + 120 + seconds
+    try:
+        for p in procs:
+            out, _ = p.communicate(timeout=max(1.0, deadline - time.monotonic()))
+            got, used = out.split()
+            total += float(got)
+            cpu += float(used)
+    finally:
+        for p in procs:            # a peer that hung: ended by its PID, never by name
+            if p.poll() is None:
+                p.kill()
+                p.wait()
     return total / seconds, 1e6 * cpu / max(total, 1.0)
 
 
@@ -226,16 +239,19 @@ def table_transport(out: Path, n: int, rates: Sequence[float], seconds: float,
 
 
 # -- 5: the system ---------------------------------------------------------------------------
-def system_run(n: int, k: int, duration: float, domain: int, tmp: Path) -> dict[str, Any]:
-    """One lockstep run of s1_gaussian with N robots, K per process; its summary."""
+def system_run(n: int, k: int, duration: float, domain: int, tmp: Path,
+               case: str = 's1_gaussian', mode: str = 'lockstep', seed: int = 1
+               ) -> dict[str, Any]:
+    """One run of ``case`` with N robots, K per process; its summary."""
     from coverage_sim.runner import execute
     from coverage_sim.scenario import load_scenario
+    overrides = [f'robots.count={n}', f'duration={duration}', 'simulator.startup_timeout=600']
+    if mode == 'lockstep':    # a slow machine must not drop robots from the barrier
+        overrides.append('simulator.barrier_timeout=30')
     scenario = load_scenario(Path(__file__).resolve().parents[1] / 'config' / 'scenarios' /
-                             's1_gaussian.yaml', [f'robots.count={n}', f'duration={duration}',
-                                                  'simulator.barrier_timeout=30',
-                                                  'simulator.startup_timeout=600'])
-    out = tmp / f'n{n}_k{k}'
-    code = execute(scenario, out, 'lockstep', progress=False, domain_id=domain,
+                             f'{case}.yaml', overrides, seed=seed)
+    out = tmp / f'{case}_{mode}_n{n}_k{k}_s{seed}'
+    code = execute(scenario, out, mode, progress=False, domain_id=domain,
                    robots_per_process=k)
     summary = json.loads((out / 'summary.json').read_text())
     summary['exit_code'] = code
@@ -254,6 +270,7 @@ def table_system(out: Path, sizes: Sequence[int], container_k: int, duration: fl
                     continue
                 s = system_run(n, k, duration, domain, Path(tmp))
                 ticks = s['ticks'] - 1
+                steady = max(1, s['steady_ticks'])
                 wall = s['simulation_wall_time_s']
                 # receptions per tick: every agent node gets N states and its odometry, the
                 # simulator N torques, the recorder everything (clock, sim status, N odom,
@@ -265,18 +282,49 @@ def table_system(out: Path, sizes: Sequence[int], container_k: int, duration: fl
                 rows.append([n, 'one per robot' if k == 1 else f'container K={k}',
                              s['real_time_factor'], 1e3 * wall / ticks, rec_s,
                              rec_s / ceiling if ceiling else math.nan,
-                             1e3 * p['agent']['cpu_s'] / ticks,
-                             1e3 * p.get('simulator', {}).get('cpu_s', math.nan) / ticks,
-                             1e3 * p['recorder']['cpu_s'] / ticks,
+                             1e3 * p['agent']['cpu_s_steady'] / steady,
+                             1e3 * p.get('simulator', {}).get('cpu_s_steady', math.nan) /
+                             steady,
+                             1e3 * p['recorder']['cpu_s_steady'] / steady,
                              p['agent']['peak_mb_max'],
                              p['agent']['peak_mb_mean'] * p['agent']['count'] / n])
     text = write_table(out, 'system', ['N', 'mode', 'real_time_factor', 'wall_ms_per_tick',
                                        'receptions_per_s', 'of_ceiling', 'agents_cpu_ms_tick',
                                        'simulator_cpu_ms_tick', 'recorder_cpu_ms_tick',
                                        'peak_mb_per_process', 'mb_per_robot'], rows,
-                       f'5. ROS system, lockstep, s1_gaussian, {duration} s sim (CPU includes '
-                       f'process start-up)')
+                       f'5. ROS system, lockstep, s1_gaussian, {duration} s sim (CPU per tick '
+                       f'in steady state: after the first simulated second)')
     return text, rows
+
+
+def table_realtime(out: Path, sizes: Sequence[tuple[int, int]], duration: float,
+                   seeds: int, domain: int) -> str:
+    """s3_bimodal on the wall clock: timing, lateness and safety, per N, K and seed."""
+    from coverage_sim.analysis import read_bag
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n, k in sizes:
+            for seed in range(1, seeds + 1):
+                s = system_run(n, k, duration, domain, Path(tmp), case='s3_bimodal',
+                               mode='realtime', seed=seed)
+                data = read_bag(Path(tmp) / f's3_bimodal_realtime_n{n}_k{k}_s{seed}')
+                late = data.sim_status.get('lateness', {})
+                expected = max(1, int(late.get('expected', 0)))
+                rows.append([n, 'one per robot' if k == 1 else f'container K={k}', seed,
+                             s['real_time_factor'], 1e3 * late.get('p50_s', math.nan),
+                             1e3 * late.get('p99_s', math.nan), 1e3 * late.get('max_s', math.nan),
+                             late.get('within_period', 0) / expected,
+                             data.sim_status.get('command_timeouts'),
+                             data.sim_status.get('ticks_behind'), s['collisions'],
+                             s['boundary_exits'], s['mse_final'],
+                             float(np.abs(data.states[:, :, 4]).max())])
+    return write_table(out, 'realtime', ['N', 'mode', 'seed', 'real_time_factor',
+                                         'lateness_p50_ms', 'lateness_p99_ms',
+                                         'lateness_max_ms', 'within_one_period',
+                                         'command_timeouts', 'ticks_behind', 'collisions',
+                                         'boundary_exits', 'mse_final', 'max_abs_w'], rows,
+                       f'6. Real time, s3_bimodal, {duration} s on the wall clock (lateness: '
+                       f'from the odometry to its command at the simulator, wall ms)')
 
 
 def figure_rtf(rows: list[list[Any]], path: Path) -> None:
@@ -313,38 +361,62 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--transport-n', type=int, default=20)
     ap.add_argument('--transport-rates', default='20,50,100,200')
     ap.add_argument('--transport-seconds', type=float, default=5.0)
-    ap.add_argument('--only', default='1,2,3,4,5', help='which tables')
+    ap.add_argument('--rt-sizes', default='5:1,10:1,20:1,50:10',
+                    help='N:K of table 6 (K robots per process)')
+    ap.add_argument('--rt-duration', type=float, default=10.0, help='sim seconds, table 6')
+    ap.add_argument('--rt-seeds', type=int, default=1, help='seeds 1..S per N, table 6')
+    ap.add_argument('--only', default='1,2,3,4,5,6', help='which tables')
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     only = {int(x) for x in args.only.split(',')}
     domain = int(os.environ.get('ROS_DOMAIN_ID', os.getpid() % 100 + 1))
     parts = [f'# coverage bench ({time.strftime("%Y-%m-%d %H:%M")}, {os.cpu_count()} cores)\n']
+
+    def guarded(name: str, make: Callable[[], str]) -> None:
+        """Measure one table; a failure is written to <name>.failed.txt, not fatal."""
+        try:
+            parts.append(make())
+        except Exception as exc:  # noqa: BLE001 - one table's failure ends only that table
+            reason = f'{type(exc).__name__}: {exc}'
+            (out / f'{name}.failed.txt').write_text(reason + '\n')
+            parts.append(f'### {name}: FAILED\n\n{reason}\n')
+            print(f'[coverage bench] table {name} failed: {reason}', file=sys.stderr)
+
     if 1 in only:
-        parts.append(table_agent_step(out, args.repeats))
+        guarded('agent_step', lambda: table_agent_step(out, args.repeats))
     if 2 in only:
-        parts.append(table_accuracy(out, args.repeats))
+        guarded('accuracy', lambda: table_accuracy(out, args.repeats))
     if 3 in only:
-        parts.append(table_swarm(out, args.repeats))
+        guarded('swarm', lambda: table_swarm(out, args.repeats))
     ceiling = 0.0
     if 4 in only:
-        text, ceiling = table_transport(out, args.transport_n,
-                                        [float(r) for r in args.transport_rates.split(',')],
-                                        args.transport_seconds, domain)
-        parts.append(text + f'\nCeiling (EventsExecutor, max over rates): {ceiling:.0f} '
-                            f'receptions/s\n')
+        def transport_table() -> str:
+            nonlocal ceiling
+            text, ceiling = table_transport(out, args.transport_n,
+                                            [float(r) for r in args.transport_rates.split(',')],
+                                            args.transport_seconds, domain)
+            return (text + f'\nCeiling (EventsExecutor, max over rates): {ceiling:.0f} '
+                           f'receptions/s\n')
+        guarded('transport', transport_table)
+    if 6 in only:
+        sizes = [(int(a), int(b)) for a, b in (x.split(':') for x in args.rt_sizes.split(','))]
+        guarded('realtime', lambda: table_realtime(out, sizes, args.rt_duration, args.rt_seeds,
+                                                   domain))
     if 5 in only:
         if not ceiling and (out / 'transport.csv').is_file():   # from an earlier table 4
             with open(out / 'transport.csv') as f:
                 ceiling = max((float(r['receptions_per_s']) for r in csv.DictReader(f)
                                if r['executor'] == 'events'), default=0.0)
-        text, rows = table_system(out, [int(x) for x in args.sizes.split(',')],
-                                  args.container, args.duration, domain, ceiling,
-                                  args.single_max)
-        parts.append(text)
-        if rows:
-            figure_rtf(rows, out / 'rtf_vs_n.png')
-            parts.append('![real-time factor vs N](rtf_vs_n.png)\n')
+        def system_table() -> str:
+            text, rows = table_system(out, [int(x) for x in args.sizes.split(',')],
+                                      args.container, args.duration, domain, ceiling,
+                                      args.single_max)
+            if rows:
+                figure_rtf(rows, out / 'rtf_vs_n.png')
+                text += '\n![real-time factor vs N](rtf_vs_n.png)\n'
+            return text
+        guarded('system', system_table)
     (out / 'bench.md').write_text('\n'.join(parts))
     print(f'[coverage bench] tables in {out}', flush=True)
     return 0

@@ -29,6 +29,8 @@ LOCALHOST_PARTICIPANTS = 32
 #: Wall seconds the recorder gets to close its bag after SIGINT before it is killed: closing
 #: writes the MCAP index and metadata.yaml, a second or two even on a loaded machine.
 RECORDER_CLOSE_TIMEOUT = 120.0
+#: Sim seconds after which a run counts as started up (CPU per tick is measured after it).
+WARMUP_S = 1.0
 #: Wall seconds to wait after the last tick for every live agent's answer to it.
 FINAL_ANSWER_TIMEOUT = 10.0
 SIMULATOR_MODULE = 'coverage_sim.simulator_node'
@@ -266,6 +268,11 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
 
     watcher = None
     usage_by_role: dict[str, dict[str, Any]] = {}
+    # Steady state: CPU of every process when the sim passes warm_t (start-up is over), so
+    # that summary.json can give CPU per tick without start-up.
+    warm_t = min(WARMUP_S, 0.25 * scenario.duration)
+    warm: dict[int, float] | None = None
+    warm_sim: tuple[int, float] = (0, 0.0)
     try:
         # The runner's own node first, so it has discovered the graph by the first tick.
         watcher = ProgressWatcher(env, scenario, show=progress)
@@ -279,6 +286,10 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         while True:
             watcher.poll(0.2)
             sim_t = float(watcher.sim.get('t', -1.0))
+            if warm is None and sim_t >= warm_t:
+                warm = {c.process.pid: u[0] for c in run.children
+                        if (u := process_usage(c.process.pid)) is not None}
+                warm_sim = (int(watcher.sim['tick']), float(watcher.sim.get('cpu_s', 0.0)))
             while pending and sim_t >= pending[0].t:
                 fault = pending.pop(0)
                 group = host_of(fault.target)
@@ -334,8 +345,10 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             usage = process_usage(c.process.pid) if c.process.poll() is None else None
             if usage is not None:
                 role = usage_by_role.setdefault(c.role, {'cpu_s': 0.0, 'peak_mb': [],
-                                                         'robots': 0})
+                                                         'robots': 0, 'cpu_s_steady': 0.0})
                 role['cpu_s'] += usage[0]
+                if warm is not None and c.process.pid in warm:
+                    role['cpu_s_steady'] += usage[0] - warm[c.process.pid]
                 role['peak_mb'].append(usage[1])
                 role['robots'] += len(c.robots)
         agents = [c for c in run.children if c.role == 'agent']
@@ -354,7 +367,9 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     sim_wall = float(watcher.sim.get('wall_s', 0.0)) if watcher is not None else 0.0
     if watcher is not None and 'cpu_s' in watcher.sim:   # it reports its own, it has exited
         usage_by_role['simulator'] = {'cpu_s': float(watcher.sim['cpu_s']),
-                                      'peak_mb': [float(watcher.sim['peak_mb'])], 'robots': 0}
+                                      'peak_mb': [float(watcher.sim['peak_mb'])], 'robots': 0,
+                                      'cpu_s_steady': float(watcher.sim['cpu_s']) - warm_sim[1]}
+    steady_ticks = int(watcher.sim.get('tick', 0)) - warm_sim[0] if watcher and warm else 0
     try:
         result = analyze(out / 'bag', out)
     except Exception as exc:  # noqa: BLE001 - report, keep the exit code meaningful
@@ -369,8 +384,10 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                    'bag_closed': bag_closed,
                    'recorder_exit_code': recorders[0].process.returncode if recorders else None,
                    'robots_per_process': robots_per_process,
-                   # CPU seconds and peak RSS [MB] per role, of the processes alive at the end.
-                   'processes': {role: {'cpu_s': u['cpu_s'],
+                   # CPU seconds and peak RSS [MB] per role, of the processes alive at the end;
+                   # cpu_s_steady: over the last steady_ticks ticks (start-up excluded).
+                   'steady_ticks': steady_ticks,
+                   'processes': {role: {'cpu_s': u['cpu_s'], 'cpu_s_steady': u['cpu_s_steady'],
                                         'peak_mb_max': max(u['peak_mb']),
                                         'peak_mb_mean': sum(u['peak_mb']) / len(u['peak_mb']),
                                         'count': len(u['peak_mb']), 'robots': u['robots']}

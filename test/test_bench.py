@@ -27,3 +27,25 @@ def test_coverage_bench_writes_every_table_it_was_asked_for(tmp_path):
     # 3 peers each hear all 3 publishers at 20 Hz for 2 s: about 360 receptions, 180/s.
     assert all(100 < float(r['receptions_per_s']) < 250 for r in transport), transport
     assert 'Ceiling' in (out / 'bench.md').read_text()
+
+
+def test_the_realtime_table_reports_lateness_and_a_failing_table_ends_only_itself(tmp_path):
+    out = tmp_path / 'bench'
+    res = subprocess.run([str(executable('coverage')), 'bench', '--out', str(out), '--only',
+                          '6', '--rt-sizes', '3:1', '--rt-duration', '2'],
+                         capture_output=True, text=True, timeout=300,
+                         env=ros_env(private_domain()))
+    assert res.returncode == 0, res.stderr
+    (row,) = list(csv.DictReader(open(out / 'realtime.csv')))
+    assert row['N'] == '3' and float(row['real_time_factor']) > 0.5
+    assert 0.0 < float(row['lateness_p50_ms']) <= float(row['lateness_p99_ms'])
+    assert 0.0 <= float(row['within_one_period']) <= 1.0
+    bad = tmp_path / 'bad'
+    res = subprocess.run([str(executable('coverage')), 'bench', '--out', str(bad), '--only',
+                          '1,6', '--repeats', '1', '--rt-sizes', '0:1'],
+                         capture_output=True, text=True, timeout=300,
+                         env=ros_env(private_domain()))
+    assert res.returncode == 0, res.stderr
+    assert 'robots.count' in (bad / 'realtime.failed.txt').read_text()
+    assert list(csv.DictReader(open(bad / 'agent_step.csv')))      # the others still written
+    assert 'realtime: FAILED' in (bad / 'bench.md').read_text()
