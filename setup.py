@@ -16,6 +16,7 @@ setup(
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config/scenarios', glob('config/scenarios/*.yaml')),
         (f'share/{PACKAGE}/config/params', glob('config/params/*.yaml')),
+        (f'share/{PACKAGE}/config/fastdds', glob('config/fastdds/*.xml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

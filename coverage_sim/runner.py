@@ -26,6 +26,9 @@ CONTAINER_MODULE = 'coverage_agents.agent_container'
 #: With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, rmw_fastrtps (Jazzy) sets Fast DDS'
 #: maxInitialPeersRange to 32: about 32 processes on one host discover each other, no more.
 LOCALHOST_PARTICIPANTS = 32
+#: config/fastdds/localhost_many.xml: localhost discovery of up to this many processes.
+MANY_PARTICIPANTS = 100
+MANY_PROFILE = Path(__file__).resolve().parents[1] / 'config' / 'fastdds' / 'localhost_many.xml'
 #: Wall seconds the recorder gets to close its bag after SIGINT before it is killed: closing
 #: writes the MCAP index and metadata.yaml, a second or two even on a loaded machine.
 RECORDER_CLOSE_TIMEOUT = 120.0
@@ -56,8 +59,13 @@ def ros_params_file(path: Path, params: dict[str, Any]) -> None:
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}, sort_keys=True))
 
 
-def run_environment(domain_id: int | None = None) -> dict[str, str]:
-    """The environment of the run's processes: a private domain, localhost discovery."""
+def run_environment(domain_id: int | None = None, participants: int = 0) -> dict[str, str]:
+    """The environment of the run's processes: a private domain, localhost discovery.
+
+    More than LOCALHOST_PARTICIPANTS processes (``participants``) on localhost discovery get
+    the Fast DDS profile config/fastdds/localhost_many.xml instead, which finds up to
+    MANY_PARTICIPANTS on this host; beyond, ValueError says which --robots-per-process fits.
+    """
     env = dict(os.environ)
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(domain_id)
@@ -66,6 +74,16 @@ def run_environment(domain_id: int | None = None) -> dict[str, str]:
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
     env['PYTHONUNBUFFERED'] = '1'
+    if env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and \
+            participants > LOCALHOST_PARTICIPANTS:
+        if participants > MANY_PARTICIPANTS:
+            raise ValueError(
+                f'{participants} ROS processes, but localhost discovery finds at most '
+                f'{MANY_PARTICIPANTS} on one host: use --robots-per-process '
+                f'{-(-(participants - 3) // (MANY_PARTICIPANTS - 3))} or more')
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'   # rmw keeps the profile's
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(MANY_PROFILE)
+        env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(MANY_PROFILE)
     return env
 
 
@@ -227,17 +245,10 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     from coverage_sim.analysis import analyze
 
     agent_processes = -(-scenario.n_robots // robots_per_process)
-    env_check = run_environment(domain_id)
     participants = agent_processes + 3      # simulator, recorder, the runner's own node
-    if env_check.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST' and \
-            participants > LOCALHOST_PARTICIPANTS:
-        raise ValueError(
-            f'{participants} ROS processes, but localhost discovery (rmw_fastrtps) finds at '
-            f'most {LOCALHOST_PARTICIPANTS} on one host: use --robots-per-process '
-            f'{-(-scenario.n_robots // (LOCALHOST_PARTICIPANTS - 3))} or more')
+    env = run_environment(domain_id, participants)   # ValueError before anything is written
     paths = prepare(scenario, out, mode, agent_processes)
     previous_term = signal.signal(signal.SIGTERM, _terminate)
-    env = run_environment(domain_id)
     run = Run(scenario, out, env)
     n = scenario.n_robots
     pending = sorted(faults or [], key=lambda f: f.t)
@@ -413,8 +424,10 @@ class ProgressWatcher:
     """
 
     def __init__(self, env: dict[str, str], scenario: Scenario, show: bool = True) -> None:
-        os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                    'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+            if key in env:
+                os.environ[key] = env[key]
         import rclpy
         from coverage_msgs.msg import CoverageStatus
         from rclpy.context import Context

@@ -160,3 +160,20 @@ def test_a_robots_own_echoes_are_no_duplicate_but_an_impostor_is(tmp_path):
     for i in (0, 2, 3, 4):
         assert 'duplicate robot id' not in logs[i], logs[i]
     assert math.isfinite(json.loads((out / 'summary.json').read_text())['mse_final'])
+
+
+def test_more_processes_than_localhost_discovery_finds_run_with_the_profile(tmp_path):
+    # 34 agents + simulator + recorder + runner = 37 processes: rmw_fastrtps' LOCALHOST
+    # discovery finds 32; config/fastdds/localhost_many.xml finds them all.
+    from coverage_sim.runner import run_environment
+    env = run_environment(1, participants=37)
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
+    with pytest.raises(ValueError, match='--robots-per-process 2'):
+        run_environment(1, participants=150)
+    out = tmp_path / 'many'
+    res = coverage(['run', S1, '--out', str(out), '--no-progress', '--set', 'robots.count=34',
+                    '--duration', '0.5'], private_domain(), timeout=400)
+    assert res.returncode == 0, res.stdout + res.stderr
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['ticks'] == 11 and summary['dropped_robots'] == []
+    assert summary['messages']['/coverage/status']['received'] == 34 * 11
