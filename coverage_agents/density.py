@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -42,6 +43,30 @@ class GaussianComponent:
 
 
 @dataclass(frozen=True)
+class MixtureArrays:
+    """The Gaussian components of a density as arrays, entry k for component k, in the
+    conditional form the exact integration uses: with dy = y - mean_y,
+
+        phi_k(x, y) = scale_k exp(-b_k dy^2 / 2) exp(-(x - mean_x + ratio_k dy)^2 / (2 s_k^2)),
+
+    s the standard deviation of x given y, ``ratio`` = S^-1_xy / S^-1_xx, ``b`` the precision
+    of the marginal of y; ``total`` is the integral of the component over the plane.
+    ``table`` stacks per component [mean_x, mean_y, 1 / (s sqrt 2), s, ratio, -b / 2,
+    scale * s, sqrt(b)] for gathering in one step.
+    """
+
+    mean_x: NDArray[np.float64]
+    mean_y: NDArray[np.float64]
+    s: NDArray[np.float64]
+    ratio: NDArray[np.float64]
+    b: NDArray[np.float64]
+    scale: NDArray[np.float64]
+    total: NDArray[np.float64]
+    table: NDArray[np.float64]
+    min_sigma: float
+
+
+@dataclass(frozen=True)
 class Density:
     """phi(q) = constant + sum of Gaussian components; strictly positive on the domain."""
 
@@ -61,6 +86,25 @@ class Density:
             q = lam[0, 0] * dx * dx + 2.0 * lam[0, 1] * dx * dy + lam[1, 1] * dy * dy
             out = out + c.weight * c.norm * np.exp(-0.5 * q)
         return out
+
+    @cached_property
+    def arrays(self) -> MixtureArrays:
+        """The components as arrays (computed once per density)."""
+        comps = self.components
+        lam = np.array([c.precision for c in comps], dtype=float).reshape(len(comps), 2, 2)
+        a_xx, a_xy, a_yy = lam[:, 0, 0], lam[:, 0, 1], lam[:, 1, 1]
+        scale = np.array([c.weight * c.norm for c in comps], dtype=float)
+        mean = np.array([c.mean for c in comps], dtype=float).reshape(len(comps), 2)
+        s = 1.0 / np.sqrt(a_xx)
+        ratio = a_xy / a_xx
+        b = a_yy - a_xy * ratio
+        det = a_xx * a_yy - a_xy * a_xy
+        table = np.stack([mean[:, 0], mean[:, 1], 1.0 / (s * math.sqrt(2.0)), s, ratio,
+                          -0.5 * b, scale * s, np.sqrt(b)], axis=1)
+        return MixtureArrays(mean_x=mean[:, 0].copy(), mean_y=mean[:, 1].copy(), s=s,
+                             ratio=ratio, b=b, scale=scale,
+                             total=scale * 2.0 * math.pi / np.sqrt(det), table=table,
+                             min_sigma=min((c.min_sigma for c in comps), default=math.inf))
 
     @property
     def centres(self) -> list[tuple[float, float]]:

@@ -18,13 +18,15 @@ Everything is computed in coordinates centred on the generator p_i, so the cost 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import erf, erfc
 
-from coverage_agents.density import Density
+from coverage_agents.density import Density, MixtureArrays
 from coverage_agents.geometry import Point, Polygon
 
 METHODS = ('exact', 'grid')
@@ -35,7 +37,15 @@ _GL_WT = 0.5 * _GL_W          # weights on [0, 1]
 _SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 #: Edge pieces are at most this many smallest standard deviations long.
-_PIECE_SIGMAS = 1.5
+_PIECE_SIGMAS = 2.5
+#: A component is left out of a cell only when the proven bound of everything left out is at
+#: most this fraction of the cell's mass and cost term (see :func:`component_bounds`).
+SKIP_TOLERANCE = 1e-13
+#: First guess of what to leave out: components whose bound is below this fraction of the
+#: largest bound of the cell (the check above decides).
+_FIRST_CUT = 1e-16
+#: Fewer components than this are never left out (the bounds would cost more than they save).
+_SKIP_MIN_COMPONENTS = 4
 
 
 @dataclass(frozen=True)
@@ -60,83 +70,245 @@ def cell_moments(polygon: Polygon, generator: Point, density: Density,
     ``grid`` method and is ignored by ``exact``.
     """
     if method == 'exact':
-        m, mx, my, cost = _exact(polygon, generator, density)
+        gen = np.array([generator], dtype=float)
+        m, mx, my, cost = _exact_many([polygon], gen, density)[0].tolist()
     elif method == 'grid':
         m, mx, my, cost = _grid(polygon, generator, density, resolution)
     else:
         raise ValueError(f'integration method must be one of {METHODS}, got {method!r}')
+    return _moments(m, mx, my, cost, generator)
+
+
+def cells_moments(polygons: Sequence[Polygon], generators: Sequence[Point],
+                  density: Density) -> list[CellMoments]:
+    """Exact moments of many cells in one vectorized pass, cell k about ``generators[k]``.
+
+    The same numbers as :func:`cell_moments` with ``method='exact'`` cell by cell (to rounding),
+    for far less Python overhead per cell.
+    """
+    if len(polygons) != len(generators):
+        raise ValueError(f'{len(polygons)} polygons but {len(generators)} generators')
+    gens = np.asarray(generators, dtype=float).reshape(len(generators), 2)
+    raw = _exact_many(list(polygons), gens, density)
+    return [_moments(m, mx, my, cost, (float(g[0]), float(g[1])))
+            for (m, mx, my, cost), g in zip(raw.tolist(), gens, strict=True)]
+
+
+def _moments(m: float, mx: float, my: float, cost: float, generator: Point) -> CellMoments:
     px, py = generator
     first = (mx + px * m, my + py * m)
     centroid = (px + mx / m, py + my / m) if m > 0.0 else None
     return CellMoments(mass=m, first_moment=first, centroid=centroid, cost=cost)
 
 
-def _polygon_moments(poly: NDArray[np.float64]) -> tuple[float, float, float, float]:
-    """Area, int x, int y, int (x^2 + y^2) of a polygon (closed forms)."""
-    x0, y0 = poly[:, 0], poly[:, 1]
-    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
-    cr = x0 * y1 - x1 * y0
-    a = 0.5 * float(cr.sum())
-    sx = float(((x0 + x1) * cr).sum()) / 6.0
-    sy = float(((y0 + y1) * cr).sum()) / 6.0
-    ixx = float(((x0 * x0 + x0 * x1 + x1 * x1) * cr).sum()) / 12.0
-    iyy = float(((y0 * y0 + y0 * y1 + y1 * y1) * cr).sum()) / 12.0
-    return a, sx, sy, ixx + iyy
+class _Cells:
+    """The non-empty cells of a batch, flattened: vertices relative to their generators.
+
+    Vertex v belongs to cell ``cell[v]``; cell j's vertices start at ``start[j]``; ``nxt[v]``
+    is the vertex after v in its cell (counter-clockwise).
+    """
+
+    def __init__(self, polys: list[NDArray[np.float64]], gens: NDArray[np.float64]) -> None:
+        self.gens = gens
+        count = np.array([len(p) for p in polys], dtype=np.intp)
+        self.start = np.cumsum(count) - count
+        self.cell = np.repeat(np.arange(len(polys)), count)
+        self.xy = np.concatenate(polys) - gens[self.cell]
+        nxt = np.arange(1, len(self.xy) + 1)
+        nxt[self.start + count - 1] = self.start
+        self.nxt = nxt
+
+    def sums(self, values: NDArray[Any]) -> NDArray[Any]:
+        """Per-cell sums of per-vertex values (along the first axis)."""
+        return np.add.reduceat(values, self.start, axis=0)
 
 
-def _exact(polygon: Polygon, generator: Point,
-           density: Density) -> tuple[float, float, float, float]:
-    if len(polygon) < 3:
-        return 0.0, 0.0, 0.0, 0.0
-    px, py = generator
-    poly = np.asarray(polygon, dtype=float) - (px, py)
-    m = mx = my = cost = 0.0
+def _exact_many(polygons: list[Polygon], gens: NDArray[np.float64],
+                density: Density) -> NDArray[np.float64]:
+    """(n, 4): mass, first moment (x, y) about the generator and the cost term of each cell."""
+    out = np.zeros((len(polygons), 4))
+    live = [k for k, p in enumerate(polygons) if len(p) >= 3]
+    if not live:
+        return out
+    cells = _Cells([np.asarray(polygons[k], dtype=float) for k in live], gens[live])
+    res = np.zeros((len(live), 4))
     if density.constant > 0.0:
-        a, sx, sy, i2 = _polygon_moments(poly)
-        c = density.constant
-        m, mx, my, cost = c * a, c * sx, c * sy, 0.5 * c * i2
-    if not density.components:
-        return m, mx, my, cost
-    start = poly
-    delta = np.roll(poly, -1, axis=0) - poly
-    length = np.hypot(delta[:, 0], delta[:, 1])
-    piece = _PIECE_SIGMAS * min(c.min_sigma for c in density.components)
-    pieces = np.maximum(1, np.ceil(length / piece)).astype(int)
-    # Nodes: for every edge e, piece j and Gauss point g: t = (j + t_g) / n_e.
-    edge = np.repeat(np.arange(len(poly)), pieces)
-    j = np.concatenate([np.arange(n) for n in pieces]).astype(float)
-    n_e = pieces[edge].astype(float)
-    t = (j[:, None] + _GL_T[None, :]) / n_e[:, None]
-    xs = start[edge, 0][:, None] + t * delta[edge, 0][:, None]
-    ys = start[edge, 1][:, None] + t * delta[edge, 1][:, None]
-    wy = (_GL_WT[None, :] * (delta[edge, 1] / n_e)[:, None])  # dy weights
-    for comp in density.components:
-        lam = comp.precision
-        a_xx, a_xy, a_yy = lam[0, 0], lam[0, 1], lam[1, 1]
-        s = 1.0 / math.sqrt(a_xx)
-        mux, muy = comp.mean[0] - px, comp.mean[1] - py
+        res += density.constant * _polygon_moments(cells)
+    if density.components:
+        res += _gaussian_moments(cells, density.arrays, res)
+    out[live] = res
+    return out
+
+
+def _polygon_moments(cells: _Cells) -> NDArray[np.float64]:
+    """Area, int x, int y and 1/2 int (x^2 + y^2) of each cell (closed forms)."""
+    x0, y0 = cells.xy[:, 0], cells.xy[:, 1]
+    x1, y1 = x0[cells.nxt], y0[cells.nxt]
+    cr = x0 * y1 - x1 * y0
+    terms = np.stack([0.5 * cr, (x0 + x1) * cr / 6.0, (y0 + y1) * cr / 6.0,
+                      (x0 * x0 + x0 * x1 + x1 * x1 + y0 * y0 + y0 * y1 + y1 * y1) * cr / 24.0],
+                     axis=1)
+    return cells.sums(terms)
+
+
+def _whitened(cells: _Cells, mix: MixtureArrays
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(V, K): whitened coordinates (u, w) of every vertex for every component, in which
+    the component is a standard normal: u = (x - cond(y)) / s, w = sqrt(b) (y - mean_y).
+    """
+    world = cells.xy + cells.gens[cells.cell]
+    dy = world[:, 1:2] - mix.mean_y
+    u = (world[:, 0:1] - mix.mean_x + mix.ratio * dy) / mix.s
+    return u, np.sqrt(mix.b) * dy
+
+
+def component_bounds(polygon: Polygon, density: Density) -> NDArray[np.float64]:
+    """Proven upper bound of each Gaussian component's integral over the convex polygon.
+
+    See :func:`_bounds`; for tests and diagnostics.
+    """
+    if len(polygon) < 3 or not density.components:
+        return np.zeros(len(density.components))
+    cells = _Cells([np.asarray(polygon, dtype=float)], np.zeros((1, 2)))
+    u, w = _whitened(cells, density.arrays)
+    bound: NDArray[np.float64] = _bounds(cells, density.arrays, u, w)[0]
+    return bound
+
+
+def _bounds(cells: _Cells, mix: MixtureArrays, u: NDArray[np.float64],
+            w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(cells, K): an upper bound of each component's mass in each cell.
+
+    In whitened coordinates z = (u, w) the component is a standard normal, and the convex
+    cell lies in the half-plane behind each of its edges. A half-plane at signed distance d
+    from the origin (d > 0: the origin is outside it) holds the mass erfc(d / sqrt 2) / 2,
+    so the component's mass in the cell is at most its total times that for the farthest
+    edge line. The whitening is linear with a positive determinant, so the whitened cell is
+    convex and counter-clockwise.
+    """
+    eu, ew = u[cells.nxt] - u, w[cells.nxt] - w
+    length = np.hypot(eu, ew)
+    # Outward normal of a counter-clockwise edge: (ew, -eu) / |e|; the cell is n . z <= n . a,
+    # so the origin lies at signed distance -(n . a) outside that edge's half-plane.
+    dist = (eu * w - ew * u) / np.where(length > 0.0, length, 1.0)
+    far = np.maximum.reduceat(np.where(length > 0.0, dist, -np.inf), cells.start, axis=0)
+    bound: NDArray[np.float64] = mix.total * (0.5 * erfc(far * _INV_SQRT2))
+    return bound
+
+
+def _gaussian_moments(cells: _Cells, mix: MixtureArrays,
+                      partial: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Moments of the Gaussian part; ``partial`` holds what the constant part contributes.
+
+    With at least ``_SKIP_MIN_COMPONENTS`` components, a component is left out of a cell
+    when the sum B of the bounds (:func:`_bounds`) of what is left out is at most
+    ``SKIP_TOLERANCE`` times both the cell's mass and 2 H / R^2 computed without it (H the
+    cost term, R the cell's radius about its generator). Everything left out being positive,
+    the mass and H are then short by at most that fraction, and the first moment about the
+    generator is off by at most that fraction of R times the mass (so the centroid by at
+    most twice that fraction of R). Cells that fail the check get every component.
+    """
+    u, w = _whitened(cells, mix)
+    umin = np.minimum.reduceat(u, cells.start, axis=0)
+    umax = np.maximum.reduceat(u, cells.start, axis=0)
+    nodes = _Nodes(cells, _PIECE_SIGMAS * mix.min_sigma)
+    if len(mix.total) < _SKIP_MIN_COMPONENTS:
+        keep = np.ones(umin.shape, dtype=bool)
+        return nodes.integrate(mix, np.nonzero(keep), umin, umax)
+    bound = _bounds(cells, mix, u, w)
+    keep = bound >= _FIRST_CUT * bound.max(axis=1, keepdims=True)
+    res = nodes.integrate(mix, np.nonzero(keep), umin, umax)
+    total = res + partial
+    r2 = np.maximum.reduceat((cells.xy * cells.xy).sum(axis=1), cells.start)
+    allowed = SKIP_TOLERANCE * np.minimum(total[:, 0], 2.0 * total[:, 3] / r2)
+    skipped = np.where(keep, 0.0, bound)
+    bad = np.nonzero(skipped.sum(axis=1) > allowed)[0]
+    if len(bad):
+        # Where that fails, leave out only the smallest bounds that fit in what is allowed.
+        order = np.argsort(skipped[bad], axis=1)
+        fits = np.cumsum(np.take_along_axis(skipped[bad], order, axis=1), axis=1) \
+            <= allowed[bad, None]
+        add = np.zeros((len(bad), bound.shape[1]), dtype=bool)
+        np.put_along_axis(add, order, ~fits, axis=1)
+        add &= ~keep[bad]
+        rows, comps = np.nonzero(add)
+        res += nodes.integrate(mix, (bad[rows], comps), umin, umax)
+    return res
+
+
+class _Nodes:
+    """Gauss-Legendre nodes on the edges of the cells: every edge cut into pieces no longer
+    than ``piece`` [m], ``_GL_ORDER`` nodes per piece, with the weights of the dy integral.
+    """
+
+    def __init__(self, cells: _Cells, piece: float) -> None:
+        self.cells = cells
+        start = cells.xy
+        delta = start[cells.nxt] - start
+        pieces = np.maximum(1, np.ceil(np.hypot(delta[:, 0], delta[:, 1]) / piece)).astype(
+            np.intp)
+        edge = np.repeat(np.arange(len(start)), pieces)
+        n_e = pieces[edge].astype(float)
+        t = ((np.arange(len(edge)) - (np.cumsum(pieces) - pieces)[edge])[:, None] + _GL_T) \
+            / n_e[:, None]
+        self.x = start[edge, 0:1] + t * delta[edge, 0:1]
+        self.y = start[edge, 1:2] + t * delta[edge, 1:2]
+        self.wy = _GL_WT * (delta[edge, 1] / n_e)[:, None]
+        self.per_cell = cells.sums(pieces)
+        self.first = np.cumsum(self.per_cell) - self.per_cell   # first piece of each cell
+
+    def integrate(self, mix: MixtureArrays, pairs: tuple[NDArray[np.intp], ...],
+                  umin: NDArray[np.float64], umax: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Moments contributed to each cell by the (cell, component) ``pairs``."""
+        ncell = len(self.per_cell)
+        cell, comp = pairs
+        if len(cell) == 0:
+            return np.zeros((ncell, 4))
+        # One antiderivative per pair: from +inf when the cell lies right of the conditional
+        # mean, from -inf when left of it, else from the mean (keeps the values small).
+        mode = (umin[cell, comp] > 0.0).astype(np.intp) - (umax[cell, comp] < 0.0)
+        order = np.argsort(mode, kind='stable')
+        cell, comp, mode = cell[order], comp[order], mode[order]
+        counts = self.per_cell[cell]
+        ends = np.cumsum(counts)
+        row_pair = np.repeat(np.arange(len(cell)), counts)
+        piece = np.arange(int(ends[-1])) + (self.first[cell] - ends + counts)[row_pair]
+        rc = cell[row_pair]
+        par = mix.table[comp[row_pair]]
+        gen = self.cells.gens[rc]
+        mux, muy = (par[:, 0] - gen[:, 0])[:, None], (par[:, 1] - gen[:, 1])[:, None]
+        s = par[:, 3]
+        ys = self.y[piece]
         dy = ys - muy
-        cond = mux - a_xy * dy / a_xx            # conditional mean of x given y
-        u = (xs - cond) / s
-        coef = comp.weight * comp.norm * s * np.exp(-0.5 * (a_yy - a_xy * a_xy / a_xx) * dy * dy)
-        # One antiderivative for the whole contour: from -inf, from +inf, or from the mean,
-        # whichever keeps the values small where the cell lies (less cancellation).
-        uv = (poly[:, 0] - (mux - a_xy * (poly[:, 1] - muy) / a_xx)) / s
-        if uv.min() > 0.0:
-            prim = -erfc(u * _INV_SQRT2)
-        elif uv.max() < 0.0:
-            prim = erfc(-u * _INV_SQRT2)
-        else:
-            prim = erf(u * _INV_SQRT2)
-        f0 = coef * _SQRT_HALF_PI * prim
-        e = coef * np.exp(-0.5 * u * u)
-        f1 = cond * f0 - s * e
-        f2 = (cond * cond + s * s) * f0 - (2.0 * cond * s + s * s * u) * e
-        m += float((f0 * wy).sum())
-        mx += float((f1 * wy).sum())
-        my += float((ys * f0 * wy).sum())
-        cost += 0.5 * float(((f2 + ys * ys * f0) * wy).sum())
-    return m, mx, my, cost
+        cond = mux - par[:, 4:5] * dy                # conditional mean of x given y
+        z = (self.x[piece] - cond) * par[:, 2:3]     # u / sqrt(2)
+        coef = np.exp(par[:, 5:6] * dy * dy)
+        coef *= par[:, 6:7] * self.wy[piece]         # with the weights of the dy integral
+        lo, mid = np.searchsorted(mode[row_pair], [0, 1])
+        prim = np.empty_like(z)
+        np.negative(z[:lo], out=prim[:lo])
+        erfc(prim[:lo], out=prim[:lo])               # from -inf: erfc(-u / sqrt 2)
+        erf(z[lo:mid], out=prim[lo:mid])             # from the mean
+        erfc(z[mid:], out=prim[mid:])                # from +inf: -erfc(u / sqrt 2)
+        np.negative(prim[mid:], out=prim[mid:])
+        f0 = coef * prim
+        f0 *= _SQRT_HALF_PI
+        e = np.exp(-(z * z))
+        e *= coef
+        m = f0.sum(axis=1)
+        e_sum = e.sum(axis=1)
+        cf = cond * f0
+        # Antiderivatives in x: of phi f0, of x phi cond f0 - s e, of x^2 phi
+        # (cond^2 + s^2) f0 - (2 cond s + s^2 u) e, with e = coef exp(-u^2 / 2).
+        values = (m, cf.sum(axis=1) - s * e_sum, np.einsum('ij,ij->i', ys, f0),
+                  0.5 * (np.einsum('ij,ij->i', cond, cf) + s * s * m
+                         - 2.0 * s * np.einsum('ij,ij->i', cond, e)
+                         - math.sqrt(2.0) * s * s * np.einsum('ij,ij->i', z, e)
+                         + np.einsum('ij,ij->i', ys * ys, f0)))
+        out = np.empty((ncell, 4))
+        for col, v in enumerate(values):
+            out[:, col] = np.bincount(rc, weights=v, minlength=ncell)
+        return out
 
 
 def _grid(polygon: Polygon, generator: Point, density: Density,

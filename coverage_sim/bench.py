@@ -9,7 +9,10 @@ and markdown into DIR, each a median over repeats with its spread, all in one ru
    shared topic and subscribed to it, receptions per second and CPU per reception;
 5. the ROS system end to end: lockstep real-time factor, wall time per tick, receptions per
    second, CPU per tick by role and peak memory, one process per robot and in container mode;
-   and a figure of the real-time factor against N.
+   and a figure of the real-time factor against N;
+6. the peer: CoverageControl (C++/CGAL, raster centroids) on its own scenario against our
+   whole-swarm step, side by side in this process, both checked cell by cell against adaptive
+   quadrature (coverage_sim/peer.py; ``make bench-peer`` installs the peer).
 """
 
 from __future__ import annotations
@@ -32,8 +35,8 @@ import numpy as np
 
 from coverage_agents.bench_core import bench as agent_step_bench
 from coverage_agents.density import density_from_config
-from coverage_agents.geometry import ConvexDomain, voronoi_cell
-from coverage_agents.integration import cell_moments
+from coverage_agents.geometry import Cell, ConvexDomain, voronoi_cell
+from coverage_agents.integration import CellMoments, cell_moments, cells_moments
 
 BIMODAL = density_from_config({'type': 'gaussian_mixture', 'components': [
     {'mean': [1 / 3, 1 / 3], 'sigma': 0.18}, {'mean': [5 / 3, 5 / 3], 'sigma': 0.18}]})
@@ -156,6 +159,76 @@ def table_swarm(out: Path, repeats: int) -> str:
     return write_table(out, 'swarm_step', ['N', 'decentralized_ms', 'min', 'max',
                                            'centralized_ms', 'min', 'max', 'ratio'], rows,
                        '3. Whole-swarm step: every robot its own cell vs scipy Voronoi')
+
+
+# -- 6: the peer ----------------------------------------------------------------------------
+def swarm_cells(pts: list[tuple[float, float]], domain: ConvexDomain) -> list[Cell]:
+    """Every robot's own cell, each computed from all the other robots' positions."""
+    return [voronoi_cell(pts[i], pts[:i] + pts[i + 1:], domain) for i in range(len(pts))]
+
+
+def peer_row(core: Any, params: dict[str, float], n: int, seed: int, reps: int,
+             check: int) -> list[Any]:
+    """One row of table 6: timings, our errors, and the peer's when it is there."""
+    from coverage_sim import peer
+    from coverage_sim.quadrature import reference_moments
+    sc = peer.scenario(n, seed, params)
+    pts = [(float(x), float(y)) for x, y in sc.robots]
+    dens = sc.density
+
+    def swarm() -> tuple[list[Cell], list[CellMoments]]:
+        cells = swarm_cells(pts, sc.domain)
+        return cells, cells_moments([c.polygon for c in cells], [c.generator for c in cells],
+                                    dens)
+
+    def per_robot() -> None:
+        for i in range(n):
+            c = voronoi_cell(pts[i], pts[:i] + pts[i + 1:], sc.domain)
+            cell_moments(c.polygon, c.generator, dens)
+
+    cells, ours = swarm()     # also the warm-up
+    per_robot()
+    s_med, s_lo, s_hi = median_spread([1e3 * x for x in timed(swarm, reps)])
+    r_med = statistics.median([1e3 * x for x in timed(per_robot, reps)])
+    checked = range(n) if check <= 0 else range(min(n, check))
+    refs = {i: reference_moments(cells[i].polygon, dens, cells[i].generator) for i in checked}
+    ref_c = {i: r[1:3] / r[0] for i, r in refs.items()}
+    mass_err = max(abs(ours[i].mass - r[0]) / r[0] for i, r in refs.items())
+    cent_err = max(math.dist(ours[i].centroid or (math.nan, math.nan), ref_c[i])
+                   / max(cells[i].radius, 1e-300) for i in refs)
+    row: list[Any] = [n, len(refs), s_med, s_lo, s_hi, r_med, mass_err, cent_err]
+    if core is None:
+        return row + [math.nan] * 8
+    system = peer.PeerSystem(core, sc)
+    system.step()
+    p_med, p_lo, p_hi = median_spread([1e3 * x for x in timed(system.step, reps)])
+    p_mass, p_cent = system.moments(system.step())
+    p_dist = [math.dist(p_cent[i], ref_c[i]) for i in refs]
+    p_merr = [abs(p_mass[i] - r[0]) / r[0] for i, r in refs.items()]
+    return row + [p_med, p_lo, p_hi, s_med / p_med, statistics.median(p_dist), max(p_dist),
+                  statistics.median(p_merr), max(p_merr)]
+
+
+def table_peer(out: Path, repeats: int, sizes: Sequence[int], check: int,
+               seed: int = 0) -> str:
+    """CoverageControl's step against ours on its scenario, and both against dblquad."""
+    from coverage_sim import peer
+    core, info = peer.load_peer()
+    params = peer.parameters(core)
+    rows = [peer_row(core, params, n, seed + n, max(3, repeats), check) for n in sizes]
+    title = (f'6. Peer: CoverageControl {info if core is None else "v" + info} on its '
+             f'scenario ({int(params["pWorldMapSize"])} m square, '
+             f'{int(params["pNumGaussianFeatures"])} Gaussians, sigma {params["pMinSigma"]:g}-'
+             f'{params["pMaxSigma"]:g} m, scale {params["pMinPeak"]:g}-{params["pMaxPeak"]:g})'
+             f'; errors against dblquad on the checked cells, centroid error of ours relative'
+             f' to the cell radius')
+    if core is None:
+        title += f'. PEER ABSENT: {info}; only our side was measured'
+    return write_table(out, 'peer', [
+        'N', 'cells_checked', 'ours_swarm_ms', 'min', 'max', 'ours_per_robot_ms',
+        'ours_max_rel_mass_err', 'ours_max_rel_centroid_err', 'peer_ms', 'min', 'max',
+        'ours_swarm_over_peer', 'peer_centroid_err_median_m', 'peer_centroid_err_max_m',
+        'peer_rel_mass_err_median', 'peer_rel_mass_err_max'], rows, title)
 
 
 # -- 4: transport ceiling --------------------------------------------------------------------
@@ -313,7 +386,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--transport-n', type=int, default=20)
     ap.add_argument('--transport-rates', default='20,50,100,200')
     ap.add_argument('--transport-seconds', type=float, default=5.0)
-    ap.add_argument('--only', default='1,2,3,4,5', help='which tables')
+    ap.add_argument('--peer-sizes', default='20,50,100,200', help='N of table 6')
+    ap.add_argument('--peer-check', type=int, default=0,
+                    help='cells per N checked against dblquad in table 6 (0: every cell)')
+    ap.add_argument('--only', default='1,2,3,4,5,6', help='which tables')
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -345,6 +421,9 @@ def main(argv: list[str] | None = None) -> int:
         if rows:
             figure_rtf(rows, out / 'rtf_vs_n.png')
             parts.append('![real-time factor vs N](rtf_vs_n.png)\n')
+    if 6 in only:
+        parts.append(table_peer(out, args.repeats, [int(x) for x in args.peer_sizes.split(',')],
+                                args.peer_check))
     (out / 'bench.md').write_text('\n'.join(parts))
     print(f'[coverage bench] tables in {out}', flush=True)
     return 0

@@ -5,12 +5,12 @@ import math
 
 import numpy as np
 import pytest
-from scipy import integrate
 
 from coverage_agents.density import density_from_config
 from coverage_agents.geometry import ConvexDomain, voronoi_cell
 from coverage_agents.integration import cell_moments
 from coverage_sim.metrics import coverage_frame
+from coverage_sim.quadrature import reference_moments
 
 SQUARE = ConvexDomain.rectangle(2.0, 2.0)
 GAUSSIAN = {'type': 'gaussian_mixture', 'normalization': 'paper',
@@ -32,31 +32,13 @@ def random_cells(seed, n=20):
     return pts, [voronoi_cell(pts[i], np.delete(pts, i, 0), SQUARE) for i in range(n)]
 
 
-def reference_moments(polygon, density, p):
-    """Adaptive 2-D quadrature (scipy dblquad) over a fan triangulation: the fine reference."""
-    poly = np.asarray(polygon)
-    total = np.zeros(4)
-    for k in range(1, len(poly) - 1):
-        a, b, c = poly[0], poly[k], poly[k + 1]
-        jac = abs((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
-        for i in range(4):
-            def f(v, u, i=i, a=a, b=b, c=c, jac=jac):
-                q = a + u * (b - a) + v * (c - a)
-                ph = float(density(q[0], q[1])) * jac
-                return (ph, q[0] * ph, q[1] * ph,
-                        0.5 * ((q[0] - p[0]) ** 2 + (q[1] - p[1]) ** 2) * ph)[i]
-            total[i] += integrate.dblquad(f, 0, 1, 0, lambda u: 1 - u,
-                                          epsabs=0, epsrel=1e-12)[0]
-    return total
-
-
 @pytest.mark.parametrize('name', sorted(DENSITIES))
 def test_exact_method_meets_1e9_against_adaptive_quadrature(name):
     density = density_from_config(DENSITIES[name])
     pts, cells = random_cells(3, n=8)
     for p, cell in zip(pts, cells):
         mom = cell_moments(cell.polygon, cell.generator, density, 'exact')
-        ref = reference_moments(cell.polygon, density, p)
+        ref = reference_moments(cell.polygon, density, tuple(p))
         got = np.array([mom.mass, *mom.first_moment, mom.cost])
         assert np.all(np.abs(got - ref) <= 1e-9 * np.abs(ref)), (got, ref)
 
