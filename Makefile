@@ -5,7 +5,7 @@ ENV := source scripts/env.sh
 OUT ?= runs/demo
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test lint bench-core bench clean
+.PHONY: setup demo test lint bench-core bench bench-peer clean
 
 setup:
 	@bash scripts/setup.sh
@@ -29,6 +29,12 @@ bench-core: setup
 
 bench: setup
 	@$(ENV) && coverage bench --out runs/bench
+
+# The peer of table 6 (CoverageControl's wheel, C++ core only: no torch); not part of the
+# default install or the test suite.
+PEER ?= coverage-control==1.3.1
+bench-peer: setup
+	@$(ENV) && pip install --no-deps '$(PEER)' && coverage bench --out runs/bench --only 6
 
 clean:
 	rm -rf build install log .venv runs

@@ -27,3 +27,22 @@ def test_coverage_bench_writes_every_table_it_was_asked_for(tmp_path):
     # 3 peers each hear all 3 publishers at 20 Hz for 2 s: about 360 receptions, 180/s.
     assert all(100 < float(r['receptions_per_s']) < 250 for r in transport), transport
     assert 'Ceiling' in (out / 'bench.md').read_text()
+
+
+def test_peer_table_checks_our_cells_and_says_whether_the_peer_ran(tmp_path):
+    out = tmp_path / 'bench'
+    res = subprocess.run([str(executable('coverage')), 'bench', '--out', str(out), '--only', '6',
+                          '--repeats', '1', '--peer-sizes', '6,12', '--peer-check', '2'],
+                         capture_output=True, text=True, timeout=300,
+                         env=ros_env(private_domain()))
+    assert res.returncode == 0, res.stderr
+    rows = list(csv.DictReader(open(out / 'peer.csv')))
+    assert [r['N'] for r in rows] == ['6', '12']
+    for r in rows:
+        assert r['cells_checked'] == '2'
+        assert float(r['ours_max_rel_mass_err']) <= 1e-9
+        assert float(r['ours_max_rel_centroid_err']) <= 1e-9
+        assert float(r['ours_swarm_ms']) > 0
+    text = (out / 'peer.md').read_text()
+    absent = 'PEER ABSENT' in text
+    assert absent == all(r['peer_ms'] == 'nan' for r in rows), text

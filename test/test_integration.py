@@ -6,9 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from coverage_agents.density import density_from_config
+from coverage_agents import integration
+from coverage_agents.density import Density, density_from_config
 from coverage_agents.geometry import ConvexDomain, voronoi_cell
-from coverage_agents.integration import cell_moments
+from coverage_agents.integration import cell_moments, cells_moments, component_bounds
 from coverage_sim.metrics import coverage_frame
 from coverage_sim.quadrature import reference_moments
 
@@ -114,3 +115,162 @@ def test_bad_densities_are_rejected_by_name(config, field):
     with pytest.raises(ValueError) as info:
         density_from_config(config)
     assert str(info.value).startswith(field)
+
+
+# -- many components: the vectorized pass, the skip bound, the batch -------------------------
+def random_mixture(seed, k, full_covariance, offset=0.0):
+    rng = np.random.default_rng(seed)
+    comps = []
+    for _ in range(k):
+        comp = {'weight': float(rng.uniform(0.2, 3.0)), 'mean': rng.uniform(-0.3, 2.3, 2).tolist()}
+        if full_covariance:
+            a = rng.uniform(0.03, 0.25, 2)
+            angle = rng.uniform(0, math.pi)
+            rot = np.array([[math.cos(angle), -math.sin(angle)],
+                            [math.sin(angle), math.cos(angle)]])
+            cov = rot @ np.diag(a ** 2) @ rot.T
+            comp['covariance'] = [[cov[0, 0], cov[0, 1]], [cov[0, 1], cov[1, 1]]]
+        else:
+            comp['sigma'] = float(rng.uniform(0.04, 0.3))
+        comps.append(comp)
+    return density_from_config({'type': 'gaussian_mixture', 'normalization': 'pdf',
+                                'offset': offset, 'components': comps})
+
+
+@pytest.mark.parametrize('seed, k, full, offset', [(1, 12, False, 0.0), (2, 32, False, 0.0),
+                                                    (3, 16, True, 0.0), (4, 24, True, 0.02)])
+def test_many_components_meet_1e9_against_adaptive_quadrature(seed, k, full, offset):
+    density = random_mixture(seed, k, full, offset)
+    pts, cells = random_cells(seed, n=12)    # boundary cells are cut by the domain
+    moms = cells_moments([c.polygon for c in cells], [c.generator for c in cells], density)
+    for c, mom in zip(cells[:6], moms[:6]):
+        ref = reference_moments(c.polygon, density, c.generator)
+        got = np.array([mom.mass, *mom.first_moment, mom.cost])
+        assert np.all(np.abs(got - ref) <= 1e-9 * np.abs(ref)), (got, ref)
+        centroid = ref[1:3] / ref[0]
+        assert math.dist(mom.centroid, centroid) <= 1e-9 * c.radius
+
+
+def test_the_batch_gives_what_one_cell_at_a_time_gives():
+    density = random_mixture(5, 20, True, offset=0.1)
+    pts, cells = random_cells(8, n=15)
+    polys = [c.polygon for c in cells] + [()]            # and an empty cell
+    gens = [c.generator for c in cells] + [(1.0, 1.0)]
+    batch = cells_moments(polys, gens, density)
+    for poly, gen, got in zip(polys, gens, batch):
+        one = cell_moments(poly, gen, density)
+        assert got.mass == pytest.approx(one.mass, rel=1e-14, abs=0.0)
+        assert got.cost == pytest.approx(one.cost, rel=1e-14, abs=0.0)
+        assert (got.centroid is None) == (one.centroid is None)
+    assert batch[-1].mass == 0.0 and batch[-1].centroid is None
+
+
+def test_bound_holds_for_every_component_and_is_tight_far_away():
+    rng = np.random.default_rng(21)
+    tight = 0
+    for trial in range(40):
+        density = random_mixture(100 + trial, 6, full_covariance=trial % 2 == 1)
+        pts = rng.uniform(0.0, 2.0, (8, 2))
+        cell = voronoi_cell(pts[0], pts[1:], SQUARE)
+        bounds = component_bounds(cell.polygon, density)
+        for k, comp in enumerate(density.components):
+            alone = Density(constant=0.0, components=(comp,))
+            actual = cell_moments(cell.polygon, cell.generator, alone).mass   # 1e-9 exact
+            slack = 1e-9 * bounds[k] + 1e-15 * density.arrays.total[k]
+            assert actual <= bounds[k] + slack, (trial, k, actual, bounds[k])
+            tight += bool(bounds[k] < 1e-13 * density.arrays.total[k])
+    assert tight > 20   # far components do get negligible bounds (so they can be skipped)
+
+
+def test_skipping_stays_within_its_tolerance_and_the_fallback_recovers(monkeypatch):
+    density = random_mixture(9, 32, False)
+    pts, cells = random_cells(4, n=30)
+    polys, gens = [c.polygon for c in cells], [c.generator for c in cells]
+    calls = []
+    integrate = integration._Nodes.integrate
+
+    def counting(self, mix, pairs, umin, umax):
+        calls.append(len(pairs[0]))
+        return integrate(self, mix, pairs, umin, umax)
+    monkeypatch.setattr(integration._Nodes, 'integrate', counting)
+    skipped = cells_moments(polys, gens, density)
+    skip_pairs = sum(calls)
+    monkeypatch.setattr(integration, '_SKIP_MIN_COMPONENTS', 10 ** 9)   # every component
+    calls.clear()
+    full = cells_moments(polys, gens, density)
+    assert calls == [30 * 32]
+    assert skip_pairs < 0.8 * 30 * 32   # the bound left many out
+    monkeypatch.setattr(integration, '_SKIP_MIN_COMPONENTS', 4)
+    monkeypatch.setattr(integration, '_FIRST_CUT', 1.0)   # a first guess that is far too bold
+    calls.clear()
+    recovered = cells_moments(polys, gens, density)
+    assert len(calls) == 2 and calls[1] > 0   # the check sent cells back for more
+    tol = integration.SKIP_TOLERANCE
+    for c, s, f, r in zip(cells, skipped, full, recovered):
+        for got in (s, r):
+            assert abs(got.mass - f.mass) <= (tol + 1e-14) * f.mass
+            assert abs(got.cost - f.cost) <= (tol + 1e-14) * f.cost
+            assert math.dist(got.centroid, f.centroid) <= (2 * tol + 1e-14) * c.radius
+
+
+PREVIOUS_GL_T, PREVIOUS_GL_WT = [0.5 * v for v in np.polynomial.legendre.leggauss(12)]
+PREVIOUS_GL_T = PREVIOUS_GL_T + 0.5
+
+
+def previous_exact(polygon, generator, density):
+    """The exact method as it was before the vectorized pass (one component at a time)."""
+    from scipy.special import erf, erfc
+    px, py = generator
+    poly = np.asarray(polygon, dtype=float) - (px, py)
+    delta = np.roll(poly, -1, axis=0) - poly
+    length = np.hypot(delta[:, 0], delta[:, 1])
+    piece = 1.5 * min(c.min_sigma for c in density.components)
+    pieces = np.maximum(1, np.ceil(length / piece)).astype(int)
+    edge = np.repeat(np.arange(len(poly)), pieces)
+    j = np.concatenate([np.arange(n) for n in pieces]).astype(float)
+    n_e = pieces[edge].astype(float)
+    t = (j[:, None] + PREVIOUS_GL_T[None, :]) / n_e[:, None]
+    xs = poly[edge, 0][:, None] + t * delta[edge, 0][:, None]
+    ys = poly[edge, 1][:, None] + t * delta[edge, 1][:, None]
+    wy = PREVIOUS_GL_WT[None, :] * (delta[edge, 1] / n_e)[:, None]
+    m = mx = my = cost = 0.0
+    for comp in density.components:
+        lam = comp.precision
+        a_xx, a_xy, a_yy = lam[0, 0], lam[0, 1], lam[1, 1]
+        s = 1.0 / math.sqrt(a_xx)
+        mux, muy = comp.mean[0] - px, comp.mean[1] - py
+        dy = ys - muy
+        cond = mux - a_xy * dy / a_xx
+        u = (xs - cond) / s
+        coef = comp.weight * comp.norm * s * np.exp(-0.5 * (a_yy - a_xy * a_xy / a_xx) * dy * dy)
+        uv = (poly[:, 0] - (mux - a_xy * (poly[:, 1] - muy) / a_xx)) / s
+        if uv.min() > 0.0:
+            prim = -erfc(u / math.sqrt(2))
+        elif uv.max() < 0.0:
+            prim = erfc(-u / math.sqrt(2))
+        else:
+            prim = erf(u / math.sqrt(2))
+        f0 = coef * math.sqrt(math.pi / 2) * prim
+        e = coef * np.exp(-0.5 * u * u)
+        f1 = cond * f0 - s * e
+        f2 = (cond * cond + s * s) * f0 - (2.0 * cond * s + s * s * u) * e
+        m += float((f0 * wy).sum())
+        mx += float((f1 * wy).sum())
+        my += float((ys * f0 * wy).sum())
+        cost += 0.5 * float(((f2 + ys * ys * f0) * wy).sum())
+    return np.array([m, mx, my, cost])
+
+
+@pytest.mark.parametrize('name', ['gaussian', 'bimodal'])
+def test_paper_densities_give_what_the_previous_implementation_gave(name):
+    density = density_from_config(DENSITIES[name])
+    for seed in range(4):
+        pts, cells = random_cells(seed, n=20)
+        for c in cells:
+            mom = cell_moments(c.polygon, c.generator, density)
+            prev = previous_exact(c.polygon, c.generator, density)
+            px, py = c.generator
+            got = np.array([mom.mass, mom.first_moment[0] - px * mom.mass,
+                            mom.first_moment[1] - py * mom.mass, mom.cost])
+            scale = np.array([prev[0], c.radius * prev[0], c.radius * prev[0], prev[3]])
+            assert np.all(np.abs(got - prev) <= 1e-12 * scale), (got, prev)
