@@ -153,10 +153,15 @@ def clip_halfplane(polygon: Polygon, nx: float, ny: float, c: float) -> Polygon:
     Sutherland-Hodgman against one line; the result is convex and counter-clockwise, and
     empty when what lies in the half-plane has no area (nothing, a vertex or an edge).
     """
-    out: list[Point] = []
     n = len(polygon)
     if n == 0:
         return ()
+    for x, y in polygon:
+        if nx * x + ny * y > c:
+            break
+    else:
+        return polygon   # wholly inside: nothing to cut
+    out: list[Point] = []
     prev = polygon[-1]
     prev_s = nx * prev[0] + ny * prev[1] - c
     for cur in polygon:
@@ -236,6 +241,7 @@ def voronoi_cell(position: Sequence[float], neighbours: Sequence[Sequence[float]
         if d > 2.0 * radius:
             break
         used += 1
+        before = poly
         if d <= COINCIDENT_EPS:
             sx, sy = separation_direction(robot_id, ids[k])
             poly = clip_halfplane(poly, -sx, -sy, -(sx * px + sy * py))
@@ -245,7 +251,8 @@ def voronoi_cell(position: Sequence[float], neighbours: Sequence[Sequence[float]
         if not poly:
             radius = 0.0
             break
-        radius = _max_dist(poly, px, py)
+        if poly is not before:
+            radius = _max_dist(poly, px, py)
     exact = 2.0 * radius <= known_range or math.isinf(known_range)
     return Cell(polygon=poly, generator=(px, py), radius=radius, exact=exact,
                 neighbours_used=used)

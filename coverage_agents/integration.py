@@ -40,10 +40,10 @@ _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 _PIECE_SIGMAS = 2.5
 #: A component is left out of a cell only when the proven bound of everything left out is at
 #: most this fraction of the cell's mass and cost term (see :func:`component_bounds`).
-SKIP_TOLERANCE = 1e-13
+SKIP_TOLERANCE = 1e-12
 #: First guess of what to leave out: components whose bound is below this fraction of the
 #: largest bound of the cell (the check above decides).
-_FIRST_CUT = 1e-16
+_FIRST_CUT = 1e-14
 #: Fewer components than this are never left out (the bounds would cost more than they save).
 _SKIP_MIN_COMPONENTS = 4
 
@@ -238,7 +238,8 @@ def _gaussian_moments(cells: _Cells, mix: MixtureArrays,
 
 class _Nodes:
     """Gauss-Legendre nodes on the edges of the cells: every edge cut into pieces no longer
-    than ``piece`` [m], ``_GL_ORDER`` nodes per piece, with the weights of the dy integral.
+    than ``piece`` [m], ``_GL_ORDER`` nodes per piece, with the weights of the dy integral
+    (edges along which y is constant get none: they add nothing).
     """
 
     def __init__(self, cells: _Cells, piece: float) -> None:
@@ -247,6 +248,7 @@ class _Nodes:
         delta = start[cells.nxt] - start
         pieces = np.maximum(1, np.ceil(np.hypot(delta[:, 0], delta[:, 1]) / piece)).astype(
             np.intp)
+        pieces[delta[:, 1] == 0.0] = 0       # dy = 0 along the edge: it adds nothing
         edge = np.repeat(np.arange(len(start)), pieces)
         n_e = pieces[edge].astype(float)
         t = ((np.arange(len(edge)) - (np.cumsum(pieces) - pieces)[edge])[:, None] + _GL_T) \
@@ -280,7 +282,9 @@ class _Nodes:
         s = par[:, 3]
         ys = self.y[piece]
         dy = ys - muy
-        cond = mux - par[:, 4:5] * dy                # conditional mean of x given y
+        # The conditional mean of x given y; constant along a row for isotropic components.
+        iso = not par[:, 4].any()
+        cond = mux if iso else mux - par[:, 4:5] * dy
         z = (self.x[piece] - cond) * par[:, 2:3]     # u / sqrt(2)
         coef = np.exp(par[:, 5:6] * dy * dy)
         coef *= par[:, 6:7] * self.wy[piece]         # with the weights of the dy integral
@@ -297,13 +301,18 @@ class _Nodes:
         e *= coef
         m = f0.sum(axis=1)
         e_sum = e.sum(axis=1)
-        cf = cond * f0
         # Antiderivatives in x: of phi f0, of x phi cond f0 - s e, of x^2 phi
         # (cond^2 + s^2) f0 - (2 cond s + s^2 u) e, with e = coef exp(-u^2 / 2).
-        values = (m, cf.sum(axis=1) - s * e_sum, np.einsum('ij,ij->i', ys, f0),
-                  0.5 * (np.einsum('ij,ij->i', cond, cf) + s * s * m
-                         - 2.0 * s * np.einsum('ij,ij->i', cond, e)
-                         - math.sqrt(2.0) * s * s * np.einsum('ij,ij->i', z, e)
+        if iso:
+            c = cond[:, 0]
+            x_moment = c * m - s * e_sum
+            xx = c * c * m - 2.0 * s * c * e_sum
+        else:
+            cf = cond * f0
+            x_moment = cf.sum(axis=1) - s * e_sum
+            xx = np.einsum('ij,ij->i', cond, cf) - 2.0 * s * np.einsum('ij,ij->i', cond, e)
+        values = (m, x_moment, np.einsum('ij,ij->i', ys, f0),
+                  0.5 * (xx + s * s * m - math.sqrt(2.0) * s * s * np.einsum('ij,ij->i', z, e)
                          + np.einsum('ij,ij->i', ys * ys, f0)))
         out = np.empty((ncell, 4))
         for col, v in enumerate(values):

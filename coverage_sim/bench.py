@@ -162,9 +162,25 @@ def table_swarm(out: Path, repeats: int) -> str:
 
 
 # -- 6: the peer ----------------------------------------------------------------------------
-def swarm_cells(pts: list[tuple[float, float]], domain: ConvexDomain) -> list[Cell]:
-    """Every robot's own cell, each computed from all the other robots' positions."""
-    return [voronoi_cell(pts[i], pts[:i] + pts[i + 1:], domain) for i in range(len(pts))]
+def swarm_cells(pts: list[tuple[float, float]], domain: ConvexDomain,
+                reach: float = 3.0) -> list[Cell]:
+    """Every robot's own cell, as each robot computes it from the robots within its range.
+
+    The range is ``reach`` mean spacings (sqrt(area / N)); a robot whose cell the range does
+    not certify exact (:func:`voronoi_cell`) computes it again from all the others, so every
+    cell is the exact Voronoi cell.
+    """
+    from scipy.spatial import cKDTree
+    n = len(pts)
+    r = reach * math.sqrt(domain.area / max(n, 1))
+    near = cKDTree(np.asarray(pts, dtype=float).reshape(n, 2)).query_ball_point(pts, r)
+    cells = []
+    for i in range(n):
+        cell = voronoi_cell(pts[i], [pts[j] for j in near[i] if j != i], domain, known_range=r)
+        if not cell.exact:
+            cell = voronoi_cell(pts[i], pts[:i] + pts[i + 1:], domain)
+        cells.append(cell)
+    return cells
 
 
 def peer_row(core: Any, params: dict[str, float], n: int, seed: int, reps: int,
@@ -182,8 +198,7 @@ def peer_row(core: Any, params: dict[str, float], n: int, seed: int, reps: int,
                                     dens)
 
     def per_robot() -> None:
-        for i in range(n):
-            c = voronoi_cell(pts[i], pts[:i] + pts[i + 1:], sc.domain)
+        for c in swarm_cells(pts, sc.domain):
             cell_moments(c.polygon, c.generator, dens)
 
     cells, ours = swarm()     # also the warm-up
