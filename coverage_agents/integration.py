@@ -5,9 +5,14 @@ Two methods:
 * ``exact`` (the accurate one): Green's theorem turns each area integral into a contour
   integral of an antiderivative in x. For a Gaussian the antiderivatives of phi, x phi and
   x^2 phi are closed forms in erf and exp, so only smooth 1-D integrals along the edges are
-  left; each edge is cut into pieces no longer than ``1.5 sigma_min`` and integrated with
+  left; each edge is cut into pieces no longer than ``2.5 sigma_min`` and integrated with
   12-point Gauss-Legendre. The constant part of the density is integrated in closed form.
-  Relative error <= 1e-9 against adaptive 2-D quadrature (test_integration.py).
+  Every (cell, component, edge piece) of a call is evaluated in one vectorized numpy pass;
+  :func:`cells_moments` integrates many cells in one call. With 4 or more components, a
+  component is left out of a cell only when a proven bound (:func:`component_bounds`) shows
+  that everything left out is below ``SKIP_TOLERANCE`` of the cell's mass and cost term.
+  Relative error <= 1e-9 against adaptive 2-D quadrature (test_integration.py; measured
+  about 1e-14).
 * ``grid`` (the paper's): the cell's bounding box is sampled on a square grid of spacing
   ``resolution`` and phi is summed over the grid points inside the cell.
 

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from coverage_agents.density import Density
 from coverage_agents.geometry import ConvexDomain, Polygon, voronoi_cell
-from coverage_agents.integration import cell_moments
+from coverage_agents.integration import cells_moments
 from coverage_sim.plant import overlapping_pairs, pairwise_min_distance
 
 #: MSE below which a run counts as converged [m^2] (summary.json converged_time_s).
@@ -38,17 +38,16 @@ def coverage_frame(xy: NDArray[np.float64], domain: ConvexDomain,
                    density: Density) -> CoverageFrame:
     """Cells, centroids, H and MSE of the robots at positions ``xy`` (n, 2)."""
     n = len(xy)
-    cells: list[Polygon] = []
+    pts = [(float(x), float(y)) for x, y in xy]
+    ids = list(range(n))
+    found = [voronoi_cell(pts[i], pts[:i] + pts[i + 1:], domain, robot_id=i,
+                          neighbour_ids=ids[:i] + ids[i + 1:]) for i in range(n)]
+    cells: list[Polygon] = [c.polygon for c in found]
+    moms = cells_moments(cells, [c.generator for c in found], density)
     cents = np.empty((n, 2))
     h = 0.0
-    ids = list(range(n))
-    for i in range(n):
-        others = [tuple(xy[j]) for j in range(n) if j != i]
-        cell = voronoi_cell(tuple(xy[i]), others, domain, robot_id=i,
-                            neighbour_ids=[j for j in ids if j != i])
-        mom = cell_moments(cell.polygon, cell.generator, density)
-        cells.append(cell.polygon)
-        cents[i] = mom.centroid if mom.centroid is not None else domain.project(tuple(xy[i]))
+    for i, mom in enumerate(moms):
+        cents[i] = mom.centroid if mom.centroid is not None else domain.project(pts[i])
         h += mom.cost
     err = np.hypot(*(xy - cents).T)
     return CoverageFrame(H=h, mse=float(np.mean(err ** 2)), centroids=cents, errors=err,
