@@ -229,7 +229,7 @@ def voronoi_cell(position: Sequence[float], neighbours: Sequence[Sequence[float]
     """
     px, py = float(position[0]), float(position[1])
     ids = list(neighbour_ids) if neighbour_ids is not None else list(range(1, len(neighbours) + 1))
-    dist2 = [(float(q[0]) - px) ** 2 + (float(q[1]) - py) ** 2 for q in neighbours]
+    dist2 = [(q[0] - px) ** 2 + (q[1] - py) ** 2 for q in neighbours]
     order = sorted(range(len(neighbours)), key=dist2.__getitem__)
     poly: Polygon = domain.vertices
     radius = _max_dist(poly, px, py)

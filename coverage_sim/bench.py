@@ -203,8 +203,16 @@ def peer_row(core: Any, params: dict[str, float], n: int, seed: int, reps: int,
 
     cells, ours = swarm()     # also the warm-up
     per_robot()
-    s_med, s_lo, s_hi = median_spread([1e3 * x for x in timed(swarm, reps)])
-    r_med = statistics.median([1e3 * x for x in timed(per_robot, reps)])
+    system = peer.PeerSystem(core, sc) if core is not None else None
+    steps: list[Callable[[], Any]] = [swarm, per_robot] + ([system.step] if system else [])
+    for step in steps[2:]:
+        step()                # warm-up
+    times: list[list[float]] = [[] for _ in steps]
+    for _ in range(reps):     # interleaved, so that both see the same machine
+        for step, t in zip(steps, times, strict=True):
+            t += timed(step, 1)
+    s_med, s_lo, s_hi = median_spread([1e3 * x for x in times[0]])
+    r_med = statistics.median([1e3 * x for x in times[1]])
     checked = range(n) if check <= 0 else range(min(n, check))
     refs = {i: reference_moments(cells[i].polygon, dens, cells[i].generator) for i in checked}
     ref_c = {i: r[1:3] / r[0] for i, r in refs.items()}
@@ -212,11 +220,9 @@ def peer_row(core: Any, params: dict[str, float], n: int, seed: int, reps: int,
     cent_err = max(math.dist(ours[i].centroid or (math.nan, math.nan), ref_c[i])
                    / max(cells[i].radius, 1e-300) for i in refs)
     row: list[Any] = [n, len(refs), s_med, s_lo, s_hi, r_med, mass_err, cent_err]
-    if core is None:
+    if system is None:
         return row + [math.nan] * 8
-    system = peer.PeerSystem(core, sc)
-    system.step()
-    p_med, p_lo, p_hi = median_spread([1e3 * x for x in timed(system.step, reps)])
+    p_med, p_lo, p_hi = median_spread([1e3 * x for x in times[2]])
     p_mass, p_cent = system.moments(system.step())
     p_dist = [math.dist(p_cent[i], ref_c[i]) for i in refs]
     p_merr = [abs(p_mass[i] - r[0]) / r[0] for i, r in refs.items()]
@@ -225,18 +231,25 @@ def peer_row(core: Any, params: dict[str, float], n: int, seed: int, reps: int,
 
 
 def table_peer(out: Path, repeats: int, sizes: Sequence[int], check: int,
-               seed: int = 0) -> str:
-    """CoverageControl's step against ours on its scenario, and both against dblquad."""
+               threads: int = 0, seed: int = 0) -> str:
+    """CoverageControl's step against ours on its scenario, and both against dblquad.
+
+    ``threads`` > 0 sets the peer's OpenMP threads (OMP_NUM_THREADS, before it is loaded);
+    0 leaves its default (one per core). Ours runs on one core.
+    """
     from coverage_sim import peer
+    if threads > 0:
+        os.environ['OMP_NUM_THREADS'] = str(threads)
     core, info = peer.load_peer()
+    omp = os.environ.get('OMP_NUM_THREADS', f'default: {os.cpu_count()} cores')
     params = peer.parameters(core)
     rows = [peer_row(core, params, n, seed + n, max(3, repeats), check) for n in sizes]
     title = (f'6. Peer: CoverageControl {info if core is None else "v" + info} on its '
              f'scenario ({int(params["pWorldMapSize"])} m square, '
              f'{int(params["pNumGaussianFeatures"])} Gaussians, sigma {params["pMinSigma"]:g}-'
              f'{params["pMaxSigma"]:g} m, scale {params["pMinPeak"]:g}-{params["pMaxPeak"]:g})'
-             f'; errors against dblquad on the checked cells, centroid error of ours relative'
-             f' to the cell radius')
+             f', peer OpenMP threads {omp}; timings interleaved; errors against dblquad on'
+             f' the checked cells, centroid error of ours relative to the cell radius')
     if core is None:
         title += f'. PEER ABSENT: {info}; only our side was measured'
     return write_table(out, 'peer', [
@@ -404,6 +417,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--peer-sizes', default='20,50,100,200', help='N of table 6')
     ap.add_argument('--peer-check', type=int, default=0,
                     help='cells per N checked against dblquad in table 6 (0: every cell)')
+    ap.add_argument('--peer-threads', type=int, default=0,
+                    help="the peer's OpenMP threads in table 6 (0: its default)")
     ap.add_argument('--only', default='1,2,3,4,5,6', help='which tables')
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -438,7 +453,7 @@ def main(argv: list[str] | None = None) -> int:
             parts.append('![real-time factor vs N](rtf_vs_n.png)\n')
     if 6 in only:
         parts.append(table_peer(out, args.repeats, [int(x) for x in args.peer_sizes.split(',')],
-                                args.peer_check))
+                                args.peer_check, args.peer_threads))
     (out / 'bench.md').write_text('\n'.join(parts))
     print(f'[coverage bench] tables in {out}', flush=True)
     return 0
