@@ -224,7 +224,8 @@ def _gaussian_moments(cells: _Cells, mix: MixtureArrays,
     keep = bound >= _FIRST_CUT * bound.max(axis=1, keepdims=True)
     res = nodes.integrate(mix, np.nonzero(keep), umin, umax)
     total = res + partial
-    r2 = np.maximum.reduceat((cells.xy * cells.xy).sum(axis=1), cells.start)
+    r2 = np.maximum(np.maximum.reduceat((cells.xy * cells.xy).sum(axis=1), cells.start),
+                    np.finfo(float).tiny)
     allowed = SKIP_TOLERANCE * np.minimum(total[:, 0], 2.0 * total[:, 3] / r2)
     skipped = np.where(keep, 0.0, bound)
     bad = np.nonzero(skipped.sum(axis=1) > allowed)[0]

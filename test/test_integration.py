@@ -274,3 +274,16 @@ def test_paper_densities_give_what_the_previous_implementation_gave(name):
                             mom.first_moment[1] - py * mom.mass, mom.cost])
             scale = np.array([prev[0], c.radius * prev[0], c.radius * prev[0], prev[3]])
             assert np.all(np.abs(got - prev) <= 1e-12 * scale), (got, prev)
+
+
+def test_degenerate_cells_give_finite_moments_without_warnings():
+    import warnings
+    density = random_mixture(12, 16, True)
+    polys = [((0.5, 0.5), (0.5, 0.5), (0.5, 0.5)), ((0.0, 0.0), (1.0, 0.0), (2.0, 0.0)),
+             ((1.0, 1.0), (1.0 + 1e-9, 1.0), (1.0, 1.0 + 1e-9)), ()]
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        moms = cells_moments(polys, [p[0] if p else (0.0, 0.0) for p in polys], density)
+    for m in moms:
+        assert math.isfinite(m.mass) and m.mass >= 0.0 and math.isfinite(m.cost)
+    assert moms[0].mass == 0.0 and moms[1].mass == 0.0 and moms[2].mass > 0.0
