@@ -41,6 +41,7 @@ _GL_T = 0.5 * (_GL_X + 1.0)   # nodes on [0, 1]
 _GL_WT = 0.5 * _GL_W          # weights on [0, 1]
 _SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
+_TINY = float(np.finfo(float).tiny)
 #: Edge pieces are at most this many smallest standard deviations long.
 _PIECE_SIGMAS = 2.5
 #: A component is left out of a cell only when the proven bound of everything left out is at
@@ -131,16 +132,20 @@ class _Cells:
 def _exact_many(polygons: list[Polygon], gens: NDArray[np.float64],
                 density: Density) -> NDArray[np.float64]:
     """(n, 4): mass, first moment (x, y) about the generator and the cost term of each cell."""
-    out = np.zeros((len(polygons), 4))
     live = [k for k, p in enumerate(polygons) if len(p) >= 3]
     if not live:
-        return out
-    cells = _Cells([np.asarray(polygons[k], dtype=float) for k in live], gens[live])
+        return np.zeros((len(polygons), 4))
+    everyone = len(live) == len(polygons)
+    cells = _Cells([np.asarray(polygons[k], dtype=float) for k in live],
+                   gens if everyone else gens[live])
     res = np.zeros((len(live), 4))
     if density.constant > 0.0:
         res += density.constant * _polygon_moments(cells)
     if density.components:
         res += _gaussian_moments(cells, density.arrays, res)
+    if everyone:
+        return res
+    out = np.zeros((len(polygons), 4))
     out[live] = res
     return out
 
@@ -225,7 +230,7 @@ def _gaussian_moments(cells: _Cells, mix: MixtureArrays,
     res = nodes.integrate(mix, np.nonzero(keep), umin, umax)
     total = res + partial
     r2 = np.maximum(np.maximum.reduceat((cells.xy * cells.xy).sum(axis=1), cells.start),
-                    np.finfo(float).tiny)
+                    _TINY)
     allowed = SKIP_TOLERANCE * np.minimum(total[:, 0], 2.0 * total[:, 3] / r2)
     skipped = np.where(keep, 0.0, bound)
     bad = np.nonzero(skipped.sum(axis=1) > allowed)[0]
