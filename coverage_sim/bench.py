@@ -10,7 +10,10 @@ and markdown into DIR, each a median over repeats with its spread, all in one ru
 5. the ROS system end to end: lockstep real-time factor, wall time per tick, receptions per
    second, CPU per tick by role in steady state (start-up excluded) and peak memory, one
    process per robot and in container mode; and a figure of the real-time factor against N;
-6. real time: s3_bimodal on the wall clock per N (and seed): real-time factor, command
+6. the peer: CoverageControl (C++/CGAL, raster centroids) on its own scenario against our
+   whole-swarm step, side by side in this process, both checked cell by cell against adaptive
+   quadrature (coverage_sim/peer.py; ``make bench-peer`` installs the peer);
+7. real time: s3_bimodal on the wall clock per N (and seed): real-time factor, command
    lateness (p50, p99, max; the share within one period), command timeouts, collisions,
    boundary exits, final MSE and the largest |w|.
 
@@ -38,8 +41,8 @@ import numpy as np
 
 from coverage_agents.bench_core import bench as agent_step_bench
 from coverage_agents.density import density_from_config
-from coverage_agents.geometry import ConvexDomain, voronoi_cell
-from coverage_agents.integration import cell_moments
+from coverage_agents.geometry import Cell, ConvexDomain, voronoi_cell
+from coverage_agents.integration import CellMoments, cell_moments, cells_moments
 
 BIMODAL = density_from_config({'type': 'gaussian_mixture', 'components': [
     {'mean': [1 / 3, 1 / 3], 'sigma': 0.18}, {'mean': [5 / 3, 5 / 3], 'sigma': 0.18}]})
@@ -162,6 +165,104 @@ def table_swarm(out: Path, repeats: int) -> str:
     return write_table(out, 'swarm_step', ['N', 'decentralized_ms', 'min', 'max',
                                            'centralized_ms', 'min', 'max', 'ratio'], rows,
                        '3. Whole-swarm step: every robot its own cell vs scipy Voronoi')
+
+
+# -- 6: the peer ----------------------------------------------------------------------------
+def swarm_cells(pts: list[tuple[float, float]], domain: ConvexDomain,
+                reach: float = 3.0) -> list[Cell]:
+    """Every robot's own cell, as each robot computes it from the robots within its range.
+
+    The range is ``reach`` mean spacings (sqrt(area / N)); a robot whose cell the range does
+    not certify exact (:func:`voronoi_cell`) computes it again from all the others, so every
+    cell is the exact Voronoi cell.
+    """
+    from scipy.spatial import cKDTree
+    n = len(pts)
+    r = reach * math.sqrt(domain.area / max(n, 1))
+    near = cKDTree(np.asarray(pts, dtype=float).reshape(n, 2)).query_ball_point(pts, r)
+    cells = []
+    for i in range(n):
+        cell = voronoi_cell(pts[i], [pts[j] for j in near[i] if j != i], domain, known_range=r)
+        if not cell.exact:
+            cell = voronoi_cell(pts[i], pts[:i] + pts[i + 1:], domain)
+        cells.append(cell)
+    return cells
+
+
+def peer_row(core: Any, params: dict[str, float], n: int, seed: int, reps: int,
+             check: int) -> list[Any]:
+    """One row of table 6: timings, our errors, and the peer's when it is there."""
+    from coverage_sim import peer
+    from coverage_sim.quadrature import reference_moments
+    sc = peer.scenario(n, seed, params)
+    pts = [(float(x), float(y)) for x, y in sc.robots]
+    dens = sc.density
+
+    def swarm() -> tuple[list[Cell], list[CellMoments]]:
+        cells = swarm_cells(pts, sc.domain)
+        return cells, cells_moments([c.polygon for c in cells], [c.generator for c in cells],
+                                    dens)
+
+    def per_robot() -> None:
+        for c in swarm_cells(pts, sc.domain):
+            cell_moments(c.polygon, c.generator, dens)
+
+    cells, ours = swarm()     # also the warm-up
+    per_robot()
+    system = peer.PeerSystem(core, sc) if core is not None else None
+    steps: list[Callable[[], Any]] = [swarm, per_robot] + ([system.step] if system else [])
+    for step in steps[2:]:
+        step()                # warm-up
+    times: list[list[float]] = [[] for _ in steps]
+    for _ in range(reps):     # interleaved, so that both see the same machine
+        for step, t in zip(steps, times, strict=True):
+            t += timed(step, 1)
+    s_med, s_lo, s_hi = median_spread([1e3 * x for x in times[0]])
+    r_med = statistics.median([1e3 * x for x in times[1]])
+    checked = range(n) if check <= 0 else range(min(n, check))
+    refs = {i: reference_moments(cells[i].polygon, dens, cells[i].generator) for i in checked}
+    ref_c = {i: r[1:3] / r[0] for i, r in refs.items()}
+    mass_err = max(abs(ours[i].mass - r[0]) / r[0] for i, r in refs.items())
+    cent_err = max(math.dist(ours[i].centroid or (math.nan, math.nan), ref_c[i])
+                   / max(cells[i].radius, 1e-300) for i in refs)
+    row: list[Any] = [n, len(refs), s_med, s_lo, s_hi, r_med, mass_err, cent_err]
+    if system is None:
+        return row + [math.nan] * 8
+    p_med, p_lo, p_hi = median_spread([1e3 * x for x in times[2]])
+    p_mass, p_cent = system.moments(system.step())
+    p_dist = [math.dist(p_cent[i], ref_c[i]) for i in refs]
+    p_merr = [abs(p_mass[i] - r[0]) / r[0] for i, r in refs.items()]
+    return row + [p_med, p_lo, p_hi, s_med / p_med, statistics.median(p_dist), max(p_dist),
+                  statistics.median(p_merr), max(p_merr)]
+
+
+def table_peer(out: Path, repeats: int, sizes: Sequence[int], check: int,
+               threads: int = 0, seed: int = 0) -> str:
+    """CoverageControl's step against ours on its scenario, and both against dblquad.
+
+    ``threads`` > 0 sets the peer's OpenMP threads (OMP_NUM_THREADS, before it is loaded);
+    0 leaves its default (one per core). Ours runs on one core.
+    """
+    from coverage_sim import peer
+    if threads > 0:
+        os.environ['OMP_NUM_THREADS'] = str(threads)
+    core, info = peer.load_peer()
+    omp = os.environ.get('OMP_NUM_THREADS', f'default: {os.cpu_count()} cores')
+    params = peer.parameters(core)
+    rows = [peer_row(core, params, n, seed + n, max(3, repeats), check) for n in sizes]
+    title = (f'6. Peer: CoverageControl {info if core is None else "v" + info} on its '
+             f'scenario ({int(params["pWorldMapSize"])} m square, '
+             f'{int(params["pNumGaussianFeatures"])} Gaussians, sigma {params["pMinSigma"]:g}-'
+             f'{params["pMaxSigma"]:g} m, scale {params["pMinPeak"]:g}-{params["pMaxPeak"]:g})'
+             f', peer OpenMP threads {omp}; timings interleaved; errors against dblquad on'
+             f' the checked cells, centroid error of ours relative to the cell radius')
+    if core is None:
+        title += f'. PEER ABSENT: {info}; only our side was measured'
+    return write_table(out, 'peer', [
+        'N', 'cells_checked', 'ours_swarm_ms', 'min', 'max', 'ours_per_robot_ms',
+        'ours_max_rel_mass_err', 'ours_max_rel_centroid_err', 'peer_ms', 'min', 'max',
+        'ours_swarm_over_peer', 'peer_centroid_err_median_m', 'peer_centroid_err_max_m',
+        'peer_rel_mass_err_median', 'peer_rel_mass_err_max'], rows, title)
 
 
 # -- 4: transport ceiling --------------------------------------------------------------------
@@ -323,7 +424,7 @@ def table_realtime(out: Path, sizes: Sequence[tuple[int, int]], duration: float,
                                          'lateness_max_ms', 'within_one_period',
                                          'command_timeouts', 'ticks_behind', 'collisions',
                                          'boundary_exits', 'mse_final', 'max_abs_w'], rows,
-                       f'6. Real time, s3_bimodal, {duration} s on the wall clock (lateness: '
+                       f'7. Real time, s3_bimodal, {duration} s on the wall clock (lateness: '
                        f'from the odometry to its command at the simulator, wall ms)')
 
 
@@ -361,11 +462,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--transport-n', type=int, default=20)
     ap.add_argument('--transport-rates', default='20,50,100,200')
     ap.add_argument('--transport-seconds', type=float, default=5.0)
+    ap.add_argument('--peer-sizes', default='20,50,100,200', help='N of table 6')
+    ap.add_argument('--peer-check', type=int, default=0,
+                    help='cells per N checked against dblquad in table 6 (0: every cell)')
+    ap.add_argument('--peer-threads', type=int, default=0,
+                    help="the peer's OpenMP threads in table 6 (0: its default)")
     ap.add_argument('--rt-sizes', default='5:1,10:1,20:1,50:10',
-                    help='N:K of table 6 (K robots per process)')
-    ap.add_argument('--rt-duration', type=float, default=10.0, help='sim seconds, table 6')
-    ap.add_argument('--rt-seeds', type=int, default=1, help='seeds 1..S per N, table 6')
-    ap.add_argument('--only', default='1,2,3,4,5,6', help='which tables')
+                    help='N:K of table 7 (K robots per process)')
+    ap.add_argument('--rt-duration', type=float, default=10.0, help='sim seconds, table 7')
+    ap.add_argument('--rt-seeds', type=int, default=1, help='seeds 1..S per N, table 7')
+    ap.add_argument('--only', default='1,2,3,4,5,6,7', help='which tables')
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -399,7 +505,7 @@ def main(argv: list[str] | None = None) -> int:
             return (text + f'\nCeiling (EventsExecutor, max over rates): {ceiling:.0f} '
                            f'receptions/s\n')
         guarded('transport', transport_table)
-    if 6 in only:
+    if 7 in only:
         sizes = [(int(a), int(b)) for a, b in (x.split(':') for x in args.rt_sizes.split(','))]
         guarded('realtime', lambda: table_realtime(out, sizes, args.rt_duration, args.rt_seeds,
                                                    domain))
@@ -417,6 +523,10 @@ def main(argv: list[str] | None = None) -> int:
                 text += '\n![real-time factor vs N](rtf_vs_n.png)\n'
             return text
         guarded('system', system_table)
+    if 6 in only:
+        guarded('peer', lambda: table_peer(out, args.repeats,
+                                           [int(x) for x in args.peer_sizes.split(',')],
+                                           args.peer_check, args.peer_threads))
     (out / 'bench.md').write_text('\n'.join(parts))
     print(f'[coverage bench] tables in {out}', flush=True)
     return 0

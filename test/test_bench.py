@@ -32,7 +32,7 @@ def test_coverage_bench_writes_every_table_it_was_asked_for(tmp_path):
 def test_the_realtime_table_reports_lateness_and_a_failing_table_ends_only_itself(tmp_path):
     out = tmp_path / 'bench'
     res = subprocess.run([str(executable('coverage')), 'bench', '--out', str(out), '--only',
-                          '6', '--rt-sizes', '3:1', '--rt-duration', '2'],
+                          '7', '--rt-sizes', '3:1', '--rt-duration', '2'],
                          capture_output=True, text=True, timeout=300,
                          env=ros_env(private_domain()))
     assert res.returncode == 0, res.stderr
@@ -42,10 +42,29 @@ def test_the_realtime_table_reports_lateness_and_a_failing_table_ends_only_itsel
     assert 0.0 <= float(row['within_one_period']) <= 1.0
     bad = tmp_path / 'bad'
     res = subprocess.run([str(executable('coverage')), 'bench', '--out', str(bad), '--only',
-                          '1,6', '--repeats', '1', '--rt-sizes', '0:1'],
+                          '1,7', '--repeats', '1', '--rt-sizes', '0:1'],
                          capture_output=True, text=True, timeout=300,
                          env=ros_env(private_domain()))
     assert res.returncode == 0, res.stderr
     assert 'robots.count' in (bad / 'realtime.failed.txt').read_text()
     assert list(csv.DictReader(open(bad / 'agent_step.csv')))      # the others still written
     assert 'realtime: FAILED' in (bad / 'bench.md').read_text()
+
+
+def test_peer_table_checks_our_cells_and_says_whether_the_peer_ran(tmp_path):
+    out = tmp_path / 'bench'
+    res = subprocess.run([str(executable('coverage')), 'bench', '--out', str(out), '--only', '6',
+                          '--repeats', '1', '--peer-sizes', '6,12', '--peer-check', '2'],
+                         capture_output=True, text=True, timeout=300,
+                         env=ros_env(private_domain()))
+    assert res.returncode == 0, res.stderr
+    rows = list(csv.DictReader(open(out / 'peer.csv')))
+    assert [r['N'] for r in rows] == ['6', '12']
+    for r in rows:
+        assert r['cells_checked'] == '2'
+        assert float(r['ours_max_rel_mass_err']) <= 1e-9
+        assert float(r['ours_max_rel_centroid_err']) <= 1e-9
+        assert float(r['ours_swarm_ms']) > 0
+    text = (out / 'peer.md').read_text()
+    absent = 'PEER ABSENT' in text
+    assert absent == all(r['peer_ms'] == 'nan' for r in rows), text
