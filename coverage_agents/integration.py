@@ -29,10 +29,43 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import erf, erfc
 
 from coverage_agents.density import Density, MixtureArrays
 from coverage_agents.geometry import Point, Polygon
+
+#: Arrays up to this size take erf/erfc from libm through a numpy ufunc of math.erf; larger
+#: ones from scipy.special (5x faster per element, but importing it costs an agent process
+#: 24 MB of its ~94 MB). The paper's densities never need scipy (0.21 ms against 0.19 ms
+#: per agent step at 19 neighbours); many-component mixtures load it on first use.
+_LIBM_MAX = 4096
+_LIBM_ERF = np.frompyfunc(math.erf, 1, 1)
+_LIBM_ERFC = np.frompyfunc(math.erfc, 1, 1)
+
+
+def _special(libm: Any, name: str, x: NDArray[np.float64],
+             out: NDArray[np.float64] | None) -> NDArray[np.float64]:
+    if x.size > _LIBM_MAX:
+        import scipy.special
+        result: NDArray[np.float64] = getattr(scipy.special, name)(x, out=out)
+        return result
+    values: NDArray[np.float64] = np.asarray(libm(x), dtype=np.float64)
+    if out is None:
+        return values
+    out[...] = values
+    return out
+
+
+def erf(x: NDArray[np.float64], out: NDArray[np.float64] | None = None
+        ) -> NDArray[np.float64]:
+    """The error function, elementwise (into ``out`` when given), to libm's accuracy."""
+    return _special(_LIBM_ERF, 'erf', x, out)
+
+
+def erfc(x: NDArray[np.float64], out: NDArray[np.float64] | None = None
+         ) -> NDArray[np.float64]:
+    """The complementary error function, elementwise (into ``out`` when given)."""
+    return _special(_LIBM_ERFC, 'erfc', x, out)
+
 
 METHODS = ('exact', 'grid')
 _GL_ORDER = 12
