@@ -121,3 +121,16 @@ def test_the_readme_shows_the_generated_figure_and_table():
     for case in CASES:
         assert f'| {case} |' in section
     assert (ROOT / 'docs' / 's3_bimodal_panels.png').read_bytes().startswith(PNG)
+
+
+def test_the_readme_reproduction_section_is_what_the_code_gives_today(tmp_path):
+    """The README's generated numbers, regenerated with the reference engine (it gives the
+    lockstep graph's trajectories); run `coverage reproduce --readme README.md` after a
+    change that moves them."""
+    from coverage_sim.reproduce import readme_numbers, readme_section, run_case
+    results = [run_case(name, ROOT / 'config' / 'scenarios', tmp_path, 1, 'reference', [],
+                        figures=False) for name in CASES]
+    fresh = readme_numbers(readme_section(results, 'coverage reproduce'))
+    current = readme_numbers((ROOT / 'README.md').read_text())
+    assert current == fresh, '\n'.join(
+        f'README: {a}\ntoday:  {b}' for a, b in zip(current, fresh, strict=False) if a != b)
