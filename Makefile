@@ -5,7 +5,7 @@ ENV := source scripts/env.sh
 OUT ?= runs/demo
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test lint bench-core bench bench-peer clean
+.PHONY: setup demo test lint bench-core bench bench-peer stress clean
 
 setup:
 	@bash scripts/setup.sh
@@ -35,6 +35,10 @@ bench: setup
 PEER ?= coverage-control==1.3.1
 bench-peer: setup
 	@$(ENV) && pip install --no-deps '$(PEER)' && coverage bench --out runs/bench --only 6
+
+# 30 back-to-back 20-robot runs while another goes on beside: every bag closed, counts exact.
+stress: setup
+	@$(ENV) && python -m coverage_sim.stress --out runs/stress
 
 clean:
 	rm -rf build install log .venv runs
