@@ -24,6 +24,7 @@ from coverage_sim.bagtypes import coverage_typestore
 from coverage_sim.mcap_stream import StreamResult, iter_messages
 from coverage_sim.metrics import ContactCounter, converged_time, coverage_frame, finite_or_none
 from coverage_sim.scenario import Scenario, load_scenario
+from coverage_sim.sim_status import status_dict
 
 SCENARIO_TOPIC = '/coverage/scenario'
 SIM_STATUS_TOPIC = '/coverage/sim_status'
@@ -133,10 +134,9 @@ def read_bag(path: str | Path) -> RunData:
             check.reject(topic, 'malformed')
             continue
         if topic == SIM_STATUS_TOPIC:
-            status = check.sim_status(msg.data)
-            if status is not None:
-                dropped_at[int(status['tick'])] = [int(i) for i in status.get('dropped', [])]
-                last_status = status
+            status = status_dict(msg)
+            dropped_at[status['tick']] = status['dropped']
+            last_status = status
             continue
         i = int(topic.split('/')[1].split('_')[1])
         if topic.endswith('/odom'):
@@ -234,16 +234,6 @@ class SampleCheck:
             table[key] = value
         elif first != value:
             self.reject(topic, 'conflicts with an earlier sample')
-
-    def sim_status(self, text: str) -> dict[str, Any] | None:
-        """The simulator's status as a mapping, or None (counted) when it is not one."""
-        try:
-            status = json.loads(text)
-            int(status['tick'])
-        except (ValueError, TypeError, KeyError):
-            self.reject(SIM_STATUS_TOPIC, 'malformed')
-            return None
-        return status if isinstance(status, dict) else None
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
+from coverage_msgs.msg import AgentState, CoverageStatus, SimStatus, WheelTorques
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
@@ -58,7 +58,7 @@ def topic_list(n: int) -> list[tuple[str, Any, str, QoSProfile]]:
                QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)),
               (AGENT_STATES_TOPIC, AgentState, 'coverage_msgs/msg/AgentState', STATES_QOS),
               (STATUS_TOPIC, CoverageStatus, 'coverage_msgs/msg/CoverageStatus', RELIABLE),
-              (SIM_STATUS_TOPIC, String, 'std_msgs/msg/String', STREAM_LATCHED),
+              (SIM_STATUS_TOPIC, SimStatus, 'coverage_msgs/msg/SimStatus', STREAM_LATCHED),
               (MARKERS_TOPIC, MarkerArray, 'visualization_msgs/msg/MarkerArray', RELIABLE)]
     for i in range(n):
         topics.append((f'/{robot_name(i)}/odom', Odometry, 'nav_msgs/msg/Odometry', RELIABLE))

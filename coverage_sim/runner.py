@@ -429,9 +429,8 @@ class ProgressWatcher:
             if key in env:
                 os.environ[key] = env[key]
         import rclpy
-        from coverage_msgs.msg import CoverageStatus
+        from coverage_msgs.msg import CoverageStatus, SimStatus
         from rclpy.context import Context
-        from std_msgs.msg import String
 
         from coverage_agents.ros_common import (
             RELIABLE,
@@ -439,6 +438,7 @@ class ProgressWatcher:
             STATUS_TOPIC,
             STREAM_LATCHED,
         )
+        from coverage_sim.sim_status import status_dict
         self.rclpy = rclpy
         self.context = Context()
         rclpy.init(context=self.context, args=[])
@@ -450,8 +450,8 @@ class ProgressWatcher:
         self.answered: dict[int, int] = {}     # robot -> newest tick its status describes
         self.sim: dict[str, Any] = {}
         self.node.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE)
-        self.node.create_subscription(String, SIM_STATUS_TOPIC,
-                                      lambda m: self.sim.update(json.loads(m.data)),
+        self.node.create_subscription(SimStatus, SIM_STATUS_TOPIC,
+                                      lambda m: self.sim.update(status_dict(m)),
                                       STREAM_LATCHED)
         self.last_print = 0.0
         self.show = show

@@ -18,20 +18,20 @@ In both modes the lateness of every command (wall seconds from the publication o
 odometry it answers to its arrival) is measured and its distribution published.
 
 Collisions (centre distance < r_i + r_j, robots may overlap) and boundary exits are counted
-and published with the sim time on /coverage/sim_status (std_msgs/String, JSON), with the
-wall seconds since tick 0 (``wall_s``, for the real-time factor).
+and published with the sim time on /coverage/sim_status (coverage_msgs/SimStatus), with the
+wall seconds since tick 0 (``wall_time``, for the real-time factor).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import resource
 import sys
 import time
 
 import numpy as np
-from coverage_msgs.msg import WheelTorques
+from builtin_interfaces.msg import Time
+from coverage_msgs.msg import SimStatus, WheelTorques
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -169,7 +169,7 @@ class Simulator(Node):
                                                           reliability=ReliabilityPolicy.RELIABLE))
         self.odom_pubs = [self.create_publisher(Odometry, f'/{robot_name(i)}/odom', RELIABLE)
                           for i in range(n)]
-        self.status_pub = self.create_publisher(String, SIM_STATUS_TOPIC, STREAM_LATCHED)
+        self.status_pub = self.create_publisher(SimStatus, SIM_STATUS_TOPIC, STREAM_LATCHED)
         for i in range(n):
             self.create_subscription(WheelTorques, f'/{robot_name(i)}/wheel_torques',
                                      lambda msg, i=i: self.on_torques(i, msg), RELIABLE)
@@ -331,7 +331,7 @@ class Simulator(Node):
         (a robot driver's command timeout): v = w = 0 and no torque until a fresh command.
         """
         age = (self.tick - self.command_tick) * self.dt
-        late = self.live & (age > self.command_timeout + 1e-9)
+        late = age > self.command_timeout + 1e-9     # dropped robots are stopped too
         newly = late & ~self.stopped
         if newly.any():
             self.command_timeouts += int(newly.sum())
@@ -370,16 +370,7 @@ class Simulator(Node):
             msg.twist.twist.linear.x = float(v)
             msg.twist.twist.angular.z = float(w)
             self.odom_pubs[i].publish(msg)
-        self.status_pub.publish(String(data=json.dumps({
-            't': t, 'tick': self.tick, 'collisions': self.counter.collisions,
-            'boundary_exits': self.counter.boundary_exits, 'dropped': sorted(self.dropped),
-            'rejected': self.rejected, 'published_ticks': len(self.published_ticks),
-            'command_timeouts': self.command_timeouts, 'ticks_behind': self.ticks_behind,
-            'stopped': np.nonzero(self.stopped)[0].tolist(),
-            'lateness': self.lateness_summary(),
-            'wall_s': time.monotonic() - self.start_wall,
-            'cpu_s': (lambda u: u.ru_utime + u.ru_stime)(resource.getrusage(resource.RUSAGE_SELF)),
-            'peak_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})))
+        self.status_pub.publish(self.status_message(stamp))
         if self.mode == 'lockstep':
             self.barrier_tick = self.tick
             self.barrier_timer.reset()
@@ -388,21 +379,32 @@ class Simulator(Node):
             self.exit_code = 0
 
 
-    def lateness_summary(self) -> dict[str, float | int]:
-        """Command lateness so far: p50, p99, max [wall s], how many commands came within one
-        period of their odometry, and how many were expected (one per live robot per tick).
-        """
+    def status_message(self, stamp: Time) -> SimStatus:
+        """The SimStatus of the current tick (see msg_defs/msg/SimStatus.msg)."""
+        msg = SimStatus(tick=self.tick, collisions=self.counter.collisions,
+                        boundary_exits=self.counter.boundary_exits,
+                        dropped=sorted(self.dropped),
+                        stopped=np.nonzero(self.stopped)[0].tolist(),
+                        rejected_commands=self.rejected, command_timeouts=self.command_timeouts,
+                        ticks_behind=self.ticks_behind,
+                        published_ticks=len(self.published_ticks))
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.frame_id
         total = int(self.lateness.sum())
         period = self.dt / self.factor
-        on_time = int(self.lateness[:int(period / LATENESS_BIN)].sum())
-        out: dict[str, float | int] = {'received': total, 'expected': self.commands_expected,
-                                       'within_period': on_time}
-        if total:
+        msg.commands_received = total
+        msg.commands_expected = self.commands_expected
+        msg.commands_within_period = int(self.lateness[:int(period / LATENESS_BIN)].sum())
+        if total:   # upper edges of the histogram bins
             cum = np.cumsum(self.lateness)
-            for name, q in (('p50_s', 0.5), ('p99_s', 0.99)):
-                out[name] = (int(np.searchsorted(cum, q * total)) + 1) * LATENESS_BIN
-            out['max_s'] = (int(np.nonzero(self.lateness)[0][-1]) + 1) * LATENESS_BIN
-        return out
+            msg.lateness_p50 = (int(np.searchsorted(cum, 0.5 * total)) + 1) * LATENESS_BIN
+            msg.lateness_p99 = (int(np.searchsorted(cum, 0.99 * total)) + 1) * LATENESS_BIN
+            msg.lateness_max = (int(np.nonzero(self.lateness)[0][-1]) + 1) * LATENESS_BIN
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        msg.wall_time = time.monotonic() - self.start_wall
+        msg.cpu_time = usage.ru_utime + usage.ru_stime
+        msg.peak_memory_mb = usage.ru_maxrss / 1024
+        return msg
 
 
 def main(args: list[str] | None = None) -> int:

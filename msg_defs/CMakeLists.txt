@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/WheelTorques.msg"
   "msg/AgentState.msg"
   "msg/CoverageStatus.msg"
+  "msg/SimStatus.msg"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

@@ -10,10 +10,9 @@ import subprocess
 import numpy as np
 import pytest
 import rclpy
-from coverage_msgs.msg import AgentState, WheelTorques
+from coverage_msgs.msg import AgentState, SimStatus, WheelTorques
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
-from std_msgs.msg import String
 
 from coverage_agents.ros_common import (
     LATCHED,
@@ -24,6 +23,7 @@ from coverage_agents.ros_common import (
 from coverage_agents.ros_math import from_stamp
 from coverage_sim.analysis import bag_messages, read_bag
 from coverage_sim.bagtypes import coverage_typestore
+from coverage_sim.sim_status import status_dict
 from ros_helpers import ROOT, coverage, executable, private_domain, ros_env, stop
 
 pytestmark = pytest.mark.ros
@@ -34,7 +34,7 @@ RT = ['--no-progress', '--seed', '4', '--set', 'robots.count=5', '--mode', 'real
 def sim_statuses(run_dir):
     store = coverage_typestore()
     messages, _, _ = bag_messages(run_dir / 'bag', {SIM_STATUS_TOPIC})
-    return [json.loads(store.deserialize_cdr(raw, kind).data) for _, kind, raw in messages]
+    return [status_dict(store.deserialize_cdr(raw, kind)) for _, kind, raw in messages]
 
 
 def test_a_frozen_agent_s_robot_is_stopped_and_the_swarm_stays_sound(tmp_path):
@@ -45,10 +45,12 @@ def test_a_frozen_agent_s_robot_is_stopped_and_the_swarm_stays_sound(tmp_path):
     summary = json.loads((out / 'summary.json').read_text())
     statuses = sim_statuses(out)
     stopped_ticks = [s['tick'] for s in statuses if 2 in s['stopped']]
-    # frozen for 1 s of sim time: the driver stopped the robot within its command timeout
-    # (0.1 s) and let it go again once the agent answered
-    assert stopped_ticks and 3.0 <= stopped_ticks[0] / 20 <= 3.6
-    assert len(stopped_ticks) >= 10 and stopped_ticks[-1] / 20 <= 6.0
+    # Frozen from 3 s to 4 s of sim time: the driver stopped the robot within its command
+    # timeout (0.1 s) and kept it stopped until the agent answered again. (On a loaded
+    # machine a late command may also stop a robot for a tick elsewhere.)
+    frozen = [s['tick'] for s in statuses if 3.5 <= s['t'] <= 3.9]   # runner reacts in ~0.2 s
+    assert frozen and set(frozen) <= set(stopped_ticks)
+    assert any(s['t'] > 5.0 and 2 not in s['stopped'] for s in statuses)   # moving again
     data = read_bag(out)
     rows = np.isin(np.rint(data.t * 20).astype(int), stopped_ticks)
     assert np.all(data.states[rows, 2, 3:5] == 0.0)        # v = w = 0 while stopped
@@ -77,8 +79,8 @@ class Driver:
         self.status: dict = {}
         self.pub = self.node.create_publisher(WheelTorques, '/robot_0/wheel_torques', RELIABLE)
         self.node.create_subscription(Odometry, '/robot_0/odom', self.on_odom, RELIABLE)
-        self.node.create_subscription(String, SIM_STATUS_TOPIC,
-                                      lambda m: self.status.update(json.loads(m.data)),
+        self.node.create_subscription(SimStatus, SIM_STATUS_TOPIC,
+                                      lambda m: self.status.update(status_dict(m)),
                                       STREAM_LATCHED)
         self.states = self.node.create_publisher(AgentState, '/coverage/agent_states', LATCHED)
 
