@@ -61,7 +61,14 @@ def test_coverage_analyze_writes_summary_metrics_and_figures(recorded, tmp_path)
 
 
 @pytest.mark.ros
-def test_a_bag_cut_off_mid_file_is_analysed_up_to_its_end(recorded, tmp_path):
+def test_a_bag_cut_off_mid_file_is_analysed_up_to_its_end(tmp_path):
+    # In real time, so that the run lasts several flush periods of the recorder (a lockstep
+    # run of 4 robots finishes its 6 s within about one wall second).
+    recorded = tmp_path / 'rt'
+    res = coverage(['run', str(S1), '--out', str(recorded), '--no-progress', '--seed', '2',
+                    '--set', 'robots.count=4', '--duration', '4', '--mode', 'realtime'],
+                   private_domain())
+    assert res.returncode == 0, res.stdout + res.stderr
     bag = tmp_path / 'cut'
     shutil.copytree(recorded / 'bag', bag)
     (bag / 'metadata.yaml').unlink()
