@@ -29,6 +29,7 @@ setup(
             'agent_container = coverage_agents.agent_container:main',
             'simulator = coverage_sim.simulator_node:main',
             'recorder = coverage_sim.recorder_node:main',
+            'visualizer = coverage_sim.visualizer_node:main',
             'coverage = coverage_sim.cli:main',
         ],
     },

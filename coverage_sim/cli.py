@@ -26,6 +26,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument('--no-progress', action='store_true', help='no progress line')
     run.add_argument('--robots-per-process', type=int, default=1, metavar='K',
                      help='container mode: K agent nodes per process (default 1)')
+    run.add_argument('--no-markers', action='store_true',
+                     help='do not start the visualization node (markers on /coverage/markers)')
     run.add_argument('--fault', action='append', default=[], metavar='ACTION:TARGET@T',
                      help='inject a fault at sim time T: kill (SIGKILL), term (SIGTERM) or '
                           'restart robot_<i>, simulator or recorder, e.g. kill:robot_2@3')
@@ -92,7 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             return execute(scenario, out, scenario.mode, progress=not args.no_progress,
                            domain_id=args.domain_id, faults=faults,
-                           robots_per_process=args.robots_per_process)
+                           robots_per_process=args.robots_per_process,
+                           markers=not args.no_markers)
         except ValueError as exc:   # raised before any process starts or anything is written
             print(f'coverage: {exc}', file=sys.stderr)
             return 2

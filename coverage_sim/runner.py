@@ -28,6 +28,7 @@ CONTAINER_MODULE = 'coverage_agents.agent_container'
 LOCALHOST_PARTICIPANTS = 32
 SIMULATOR_MODULE = 'coverage_sim.simulator_node'
 RECORDER_MODULE = 'coverage_sim.recorder_node'
+VISUALIZER_MODULE = 'coverage_sim.visualizer_node'
 
 
 def _die_with_parent() -> None:
@@ -197,19 +198,21 @@ class Fault:
 
 def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             domain_id: int | None = None, faults: list[Fault] | None = None,
-            robots_per_process: int = 1) -> int:
+            robots_per_process: int = 1, markers: bool = True) -> int:
     """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C).
 
     ``faults`` are injected when the simulator's clock passes their time (see :class:`Fault`);
     a fault on robot_<i> acts on the process hosting it (in container mode, with its
     co-hosted robots). ``robots_per_process`` K > 1 hosts K agent nodes per process
-    (agent_container).
+    (agent_container). ``markers`` starts the visualization node (markers on
+    /coverage/markers, recorded); the simulator does not wait for it.
     """
     from coverage_sim.analysis import analyze
 
     agent_processes = -(-scenario.n_robots // robots_per_process)
     env_check = run_environment(domain_id)
-    participants = agent_processes + 3      # simulator, recorder, the runner's own node
+    # simulator, recorder, the runner's own node and the visualizer
+    participants = agent_processes + 3 + int(markers)
     if env_check.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST' and \
             participants > LOCALHOST_PARTICIPANTS:
         raise ValueError(
@@ -257,6 +260,9 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             '-p', f'scenario_file:={out / "scenario.yaml"}', '-p', 'use_sim_time:=true'])
         for group in groups:
             start_agents(group)
+        if markers:
+            run.start('visualizer', 'visualizer', VISUALIZER_MODULE,
+                      ['--params-file', str(paths['agents'])])
         simulator = run.start('simulator', 'simulator', SIMULATOR_MODULE,
                               ['--params-file', str(paths['simulator'])])
         while True:
@@ -316,7 +322,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                 role['peak_mb'].append(usage[1])
                 role['robots'] += len(c.robots)
         agents = [c for c in run.children if c.role == 'agent']
-        others = [c for c in run.children if c.role == 'simulator']
+        others = [c for c in run.children if c.role in ('simulator', 'visualizer')]
         run.stop(agents + others)
         run.stop([c for c in run.children if c.role == 'recorder'])
         signal.signal(signal.SIGTERM, previous_term)

@@ -1,0 +1,123 @@
+"""The visualization node: the swarm as visualization_msgs markers on /coverage/markers.
+
+Listens to what the agents publish (their states on /coverage/agent_states, their cells and
+centroids on /coverage/status) and publishes a MarkerArray at ``marker_rate`` Hz on its clock
+(the sim clock with use_sim_time): see :mod:`coverage_sim.markers` for what is drawn. It reads
+the agents' parameter file (frame, radius, avoidance radii, domain, density, team size), so
+it draws what the agents use; only states and cells an agent would accept are drawn, the
+others are counted and logged.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+from coverage_msgs.msg import AgentState, CoverageStatus
+from rclpy.node import Node
+from visualization_msgs.msg import MarkerArray
+
+from coverage_agents.agent_node import EXTRA_PARAMETERS
+from coverage_agents.config import AGENT_PARAMETERS, agent_config
+from coverage_agents.ros_common import (
+    AGENT_STATES_TOPIC,
+    MARKERS_TOPIC,
+    RELIABLE,
+    STATES_QOS,
+    STATUS_TOPIC,
+    declare,
+    run_node,
+)
+from coverage_agents.ros_math import from_stamp
+from coverage_sim.markers import swarm_markers
+from coverage_sim.swarm_view import SwarmView
+
+#: The agents' parameters the drawing needs (the same names and meanings as theirs).
+SHARED = ('frame_id', 'radius', 'avoidance', 'repulsion_radius', 'detection_radius',
+          'staleness', 'domain_vertices', 'density_type', 'density_normalization',
+          'density_offset', 'density_weights', 'density_means', 'density_sigmas',
+          'density_covariances')
+PARAMETERS = {
+    'marker_rate': (10.0, 'Marker arrays published per second (on the node clock), > 0.'),
+    'stale_after': (0.0, 'A robot whose newest state is older than this [s] has left and its '
+                         'markers are deleted; 0 means the agents\' staleness.'),
+    'expected_robots': EXTRA_PARAMETERS['expected_robots'],
+    'max_speed_accepted': EXTRA_PARAMETERS['max_speed_accepted'],
+}
+
+
+class Visualizer(Node):
+    """See the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__('visualizer')
+        shared = {name: declare(self, name, AGENT_PARAMETERS[name][0], AGENT_PARAMETERS[name][1],
+                                read_only=True) for name in SHARED}
+        own = {name: declare(self, name, default, text, read_only=True)
+               for name, (default, text) in PARAMETERS.items()}
+        self.config = agent_config(shared)    # ValueError names the bad parameter
+        rate = float(own['marker_rate'])
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f'marker_rate must be > 0, got {rate}')
+        stale = float(own['stale_after']) or self.config.staleness
+        if not (math.isfinite(stale) and stale > 0):
+            raise ValueError(f'stale_after must be >= 0, got {own["stale_after"]}')
+        team = int(own['expected_robots'])
+        if team < 0:
+            raise ValueError(f'expected_robots must be >= 0, got {team}')
+        self.view = SwarmView(frame_id=self.config.frame_id, domain=self.config.domain,
+                              stale_after=stale, team_size=team,
+                              max_speed=float(own['max_speed_accepted']))
+        self.last_warning = -math.inf
+        self.published = 0
+        self.pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, RELIABLE)
+        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS)
+        self.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE)
+        self.create_timer(1.0 / rate, self.on_timer)
+        self.get_logger().info(f'markers on {MARKERS_TOPIC} at {rate} Hz in frame '
+                               f'{self.config.frame_id!r}')
+
+    def _count(self, accepted: bool) -> None:
+        if accepted:
+            return
+        now = time.monotonic()
+        if now - self.last_warning >= 2.0:
+            self.last_warning = now
+            self.get_logger().warning(f'not drawn: {self.view.last_rejection} (total '
+                                      f'{self.view.rejected})')
+
+    def on_state(self, msg: AgentState) -> None:
+        """A robot's state: its disk and heading."""
+        self._count(self.view.add_state(msg.robot_id, msg.name, msg.header.frame_id, msg.x,
+                                        msg.y, msg.theta, msg.v, msg.w, msg.radius,
+                                        from_stamp(msg.header.stamp)))
+
+    def on_status(self, msg: CoverageStatus) -> None:
+        """A robot's diagnostics: its cell and centroid."""
+        self._count(self.view.add_status(
+            msg.robot_id, msg.header.frame_id, [(p.x, p.y) for p in msg.cell.points],
+            (msg.centroid.x, msg.centroid.y), from_stamp(msg.header.stamp)))
+
+    def on_timer(self) -> None:
+        """Publish the markers of every robot, and DELETEs for those that left."""
+        now = self.get_clock().now().nanoseconds * 1e-9
+        robots, left = self.view.frame(now)
+        for robot_id in left:
+            self.get_logger().info(f'robot {robot_id} left (no state for '
+                                   f'{self.view.stale_after} s); its markers are deleted')
+        cfg = self.config
+        self.pub.publish(swarm_markers(
+            robots, left, frame_id=cfg.frame_id, stamp=now, domain=cfg.domain,
+            density=cfg.density, avoidance=cfg.avoidance,
+            repulsion_radius=cfg.repulsion_radius, detection_radius=cfg.detection_radius))
+        self.published += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point: ``visualizer --ros-args --params-file agents.yaml``."""
+    return run_node(Visualizer, 'visualizer', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
