@@ -158,23 +158,31 @@ class Metrics:
     max_error_final: float
 
 
+def progress_bar(done: int, total: int, unit: str) -> None:
+    """Redraw the progress bar of ``coverage analyze`` on stderr (about 20 steps; the last,
+    ``done == total``, ends the line).
+    """
+    if done != total and (done - 1) % max(1, total // 20):
+        return
+    bar = '#' * int(30 * done / total)
+    sys.stderr.write(f'\r[coverage analyze] [{bar:<30}] {done}/{total} {unit}'
+                     + ('\n' if done == total else ''))
+    sys.stderr.flush()
+
+
 def compute_metrics(data: RunData, progress: bool = False) -> Metrics:
     """H, MSE, minimum distance and collisions at every recorded tick (``progress``: a
     progress bar on stderr for long bags).
     """
     sc = data.scenario
     total = len(data.states)
-    step = max(1, total // 20)
     counter = ContactCounter(np.full(sc.n_robots, sc.radius), sc.domain)
     hs, mses, dmins, colls = [], [], [], []
     frame = None
     live = data.live if data.live is not None else np.ones(data.states.shape[:2], dtype=bool)
     for k, s in enumerate(data.states):
-        if progress and total > 200 and (k % step == 0 or k == total - 1):
-            done = (k + 1) / total
-            sys.stderr.write(f'\r[coverage analyze] [{"#" * int(30 * done):<30}] '
-                             f'{k + 1}/{total} ticks')
-            sys.stderr.flush()
+        if progress and total > 200:
+            progress_bar(k + 1, total, 'ticks')
         # Coverage of the robots still in the team; contacts with dropped ones still count.
         frame = coverage_frame(s[live[k], :2], sc.domain, sc.density)
         counter.update(s[:, :2])
@@ -183,8 +191,6 @@ def compute_metrics(data: RunData, progress: bool = False) -> Metrics:
         dmins.append(frame.min_distance)
         colls.append(counter.collisions)
     assert frame is not None
-    if progress and total > 200:
-        sys.stderr.write('\n')
     return Metrics(t=data.t, H=np.array(hs), mse=np.array(mses), min_distance=np.array(dmins),
                    collisions=np.array(colls), boundary_exits=counter.boundary_exits,
                    max_error_final=float(frame.errors.max()))
@@ -226,9 +232,10 @@ def write_metrics_csv(metrics: Metrics, path: Path) -> None:
 
 
 def analyze(path: str | Path, out: str | Path | None = None, figures: bool = False,
-            progress: bool = False) -> dict[str, Any]:
-    """Analyse a run directory or bag; write summary.json, metrics.csv and (``figures``)
-    figures/*.png into ``out``. Warnings (a truncated bag) go to stderr and into the summary.
+            progress: bool = False, video: str | None = None) -> dict[str, Any]:
+    """Analyse a run directory or bag; write summary.json, metrics.csv, (``figures``)
+    figures/*.png and (``video``: auto, mp4 or gif) the animation figures/run.mp4 or .gif
+    into ``out``. Warnings (a truncated bag) go to stderr and into the summary.
     """
     data = read_bag(path)
     for warning in data.warnings:
@@ -243,4 +250,8 @@ def analyze(path: str | Path, out: str | Path | None = None, figures: bool = Fal
         if figures:
             from coverage_sim.figures import write_figures
             write_figures(data, metrics, out / 'figures')
+        if video is not None:
+            from coverage_sim.animation import write_video
+            path = write_video(data, metrics, out / 'figures', video, progress=progress)
+            print(f'[coverage analyze] animation: {path}', file=sys.stderr)
     return result

@@ -36,6 +36,11 @@ def _parser() -> argparse.ArgumentParser:
     ana.add_argument('--out', help='where to write summary.json, metrics.csv and figures/ '
                                    '(default: the run directory)')
     ana.add_argument('--no-figures', action='store_true', help='skip the figures')
+    ana.add_argument('--video', action='store_true',
+                     help='also write an animation of the run: figures/run.mp4 (ffmpeg) or '
+                          'figures/run.gif, 10-20 s long')
+    ana.add_argument('--video-format', choices=['auto', 'mp4', 'gif'], default='auto',
+                     help='auto: mp4 when ffmpeg is installed, else gif')
     rep = sub.add_parser('reproduce', help="the paper's six cases: figures, table, claims")
     rep.add_argument('--out', required=True, help='report directory')
     rep.add_argument('--seeds', type=int, default=1, help='seeds 1..K per case')
@@ -104,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(args.path)
         out = Path(args.out) if args.out else (path if (path / 'bag').is_dir() else path.parent)
         try:
-            result = analyze(path, out, figures=not args.no_figures, progress=True)
+            result = analyze(path, out, figures=not args.no_figures, progress=True,
+                             video=args.video_format if args.video else None)
         except (BagError, ScenarioError, FileNotFoundError) as exc:
             print(f'coverage: {exc}', file=sys.stderr)
             return 2

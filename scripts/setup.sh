@@ -50,6 +50,17 @@ if [ ${#missing[@]} -gt 0 ]; then
   fi
 fi
 step "python: $PY ($("$PY" --version 2>&1)), cmake: $(cmake --version | head -1)"
+# ffmpeg encodes the animation of a run (coverage analyze --video); without it a GIF is written.
+if ! command -v ffmpeg >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    step 'installing ffmpeg (for coverage analyze --video)'
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+        --no-install-recommends ffmpeg >/dev/null; } \
+      || step 'WARNING: apt-get could not install ffmpeg; --video writes GIFs instead of MP4'
+  else
+    step 'ffmpeg not found (apt-get install ffmpeg): coverage analyze --video writes a GIF'
+  fi
+fi
 
 # ---------------------------------------------------------------------------------------------
 CURRENT_STEP='virtual environment'
