@@ -74,7 +74,7 @@ class FrameRenderer:
 
     def __init__(self, data: RunData, metrics: Metrics, size: int = SIZE['mp4']) -> None:
         if len(data.t) < 1:
-            raise BagError('the animation needs at least one tick of every robot\'s odometry '
+            raise BagError("the animation needs at least one tick of every robot's odometry "
                            '(/robot_<i>/odom)')
         self.data = data
         self.metrics = metrics
@@ -165,7 +165,7 @@ def write_video(data: RunData, metrics: Metrics, out: Path, fmt: str = 'auto',
     """
     fmt = video_format(fmt)
     if len(data.t) < 2:
-        raise BagError(f'the animation needs at least two ticks of every robot\'s odometry '
+        raise BagError(f"the animation needs at least two ticks of every robot's odometry "
                        f'(/robot_<i>/odom), the run has {len(data.t)}')
     out.mkdir(parents=True, exist_ok=True)
     rows, fps = frame_plan(len(data.t), float(data.t[-1] - data.t[0]), fmt)

@@ -41,7 +41,7 @@ SHARED = ('frame_id', 'radius', 'avoidance', 'repulsion_radius', 'detection_radi
 PARAMETERS = {
     'marker_rate': (10.0, 'Marker arrays published per second (on the node clock), > 0.'),
     'stale_after': (0.0, 'A robot whose newest state is older than this [s] has left and its '
-                         'markers are deleted; 0 means the agents\' staleness.'),
+                         "markers are deleted; 0 means the agents' staleness."),
     'expected_robots': EXTRA_PARAMETERS['expected_robots'],
     'max_speed_accepted': EXTRA_PARAMETERS['max_speed_accepted'],
 }

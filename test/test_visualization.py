@@ -1,0 +1,205 @@
+"""Seeing the swarm: the markers a real run recorded (read with the mcap library, not the
+recorder's rosbags path) and the animation made from that bag.
+
+One short run of three robots with avoidance serves every assertion; robot_1 is killed at
+t = 1 s, so it must leave the markers with a DELETE.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from collections import defaultdict
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from PIL import Image
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from coverage_sim.analysis import compute_metrics, read_bag
+from coverage_sim.animation import FrameRenderer, save_frame, write_video
+from coverage_sim.scenario import load_scenario
+from coverage_sim.swarm_view import robot_colour
+from ros_helpers import ROOT, coverage, executable, private_domain
+
+S3 = ROOT / 'config' / 'scenarios' / 's3_bimodal.yaml'
+N = 3
+MARKER = {'ADD': 0, 'DELETE': 2, 'CYLINDER': 3, 'SPHERE': 2, 'LINE_STRIP': 4}
+
+
+def stamp(header):
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+@pytest.fixture(scope='module')
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp('viz') / 'run'
+    res = coverage(['run', str(S3), '--out', str(out), '--no-progress', '--seed', '2',
+                    '--set', f'robots.count={N}', '--duration', '5',
+                    '--fault', 'kill:robot_1@1'], private_domain())
+    assert res.returncode == 0, res.stdout + res.stderr
+    return out
+
+
+@pytest.fixture(scope='module')
+def recorded(run):
+    """(marker arrays in bag order, {(robot, stamp): status}, [(robot, stamp)] of states)."""
+    arrays, statuses, states = [], {}, []
+    with open(next((run / 'bag').glob('*.mcap')), 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(
+                topics=['/coverage/markers', '/coverage/status', '/coverage/agent_states']):
+            if channel.topic == '/coverage/markers':
+                arrays.append(msg.markers)
+            elif channel.topic == '/coverage/status':
+                statuses[(msg.robot_id, stamp(msg.header))] = msg
+            else:
+                states.append((msg.robot_id, stamp(msg.header)))
+    return arrays, statuses, states
+
+
+@pytest.mark.ros
+def test_every_robot_has_a_disk_its_cell_from_status_and_its_centroid(run, recorded):
+    arrays, statuses, _ = recorded
+    radius = load_scenario(run / 'scenario.yaml').radius
+    assert len(arrays) >= 30          # 10 Hz over 5 s of sim time
+    checked = defaultdict(int)
+    for markers in arrays:
+        keys = [(m.ns, m.id) for m in markers]
+        assert len(keys) == len(set(keys))                 # one marker per ns/id per array
+        assert all(m.header.frame_id == 'world' for m in markers)
+        by_key = {(m.ns, m.id): m for m in markers if m.action == MARKER['ADD']}
+        for i in (0, 2):                                   # alive the whole run
+            disk = by_key[(f'robot_{i}', 0)]
+            assert disk.type == MARKER['CYLINDER']
+            assert disk.scale.x == pytest.approx(2 * radius)
+            cell = by_key.get((f'robot_{i}', 2))
+            if cell is None:                               # before its first status
+                continue
+            status = statuses[(i, stamp(cell.header))]
+            vertices = [(p.x, p.y) for p in status.cell.points]
+            assert cell.type == MARKER['LINE_STRIP']
+            assert [(p.x, p.y) for p in cell.points] == vertices + vertices[:1]
+            centroid = by_key[(f'robot_{i}', 3)]
+            assert centroid.type == MARKER['SPHERE']
+            assert (centroid.pose.position.x, centroid.pose.position.y) == \
+                (status.centroid.x, status.centroid.y)
+            checked[i] += 1
+    assert checked[0] >= len(arrays) - 3 and checked[2] >= len(arrays) - 3, checked
+    # Avoidance is on: detection and repulsion circles; and the density's centres.
+    last = {(m.ns, m.id) for m in arrays[-1]}
+    assert {('robot_0', 5), ('robot_0', 6), ('density', 0), ('density', 100)} <= last
+
+
+@pytest.mark.ros
+def test_marker_ids_are_stable_and_a_robot_that_leaves_gets_a_delete(recorded):
+    arrays, _, states = recorded
+    kinds = {}
+    ids = defaultdict(list)
+    deleted_at = {}
+    for k, markers in enumerate(arrays):
+        robot_ids = defaultdict(set)
+        for m in markers:
+            if m.action == MARKER['DELETE']:
+                deleted_at.setdefault(m.ns, k)
+                continue
+            assert kinds.setdefault((m.ns, m.id), m.type) == m.type   # same marker, same id
+            robot_ids[m.ns].add(m.id)
+            assert m.ns not in deleted_at, f'{m.ns} drawn after its DELETE'
+        for ns, found in robot_ids.items():
+            if ns.startswith('robot_') and 2 in found:
+                ids[ns].append(frozenset(found))
+    for ns in ('robot_0', 'robot_2'):
+        assert len(set(ids[ns])) == 1, set(ids[ns])                 # the same ids every time
+    assert set(deleted_at) == {'robot_1'}
+    k = deleted_at['robot_1']
+    deletes = {m.id for m in arrays[k] if m.ns == 'robot_1' and m.action == MARKER['DELETE']}
+    assert deletes == set(ids['robot_0'][0])                         # every id it had
+    assert k > 0 and any(m.ns == 'robot_1' for m in arrays[k - 1])  # it was drawn before
+    last_state = max(t for i, t in states if i == 1)
+    assert stamp(arrays[k][0].header) > last_state                  # after it fell silent
+
+
+@pytest.fixture(scope='module')
+def video(run):
+    res = subprocess.run([str(executable('coverage')), 'analyze', str(run), '--video',
+                          '--no-figures'], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert f'{json.loads((run / "summary.json").read_text())["ticks"]} frames' in res.stderr
+    return run / 'figures' / 'run.mp4'
+
+
+def probe(path):
+    res = subprocess.run(['ffprobe', '-v', 'error', '-count_frames', '-select_streams', 'v:0',
+                          '-show_entries', 'stream=nb_read_frames,width,height',
+                          '-of', 'json', str(path)], capture_output=True, text=True, check=True)
+    return json.loads(res.stdout)['streams'][0]
+
+
+@pytest.mark.ros
+def test_the_video_has_a_frame_per_tick_and_it_moves(run, video):
+    ticks = json.loads((run / 'summary.json').read_text())['ticks']
+    info = probe(video)
+    # A 5 s run is shorter than the 10 s minimum of a video: every tick is a frame.
+    assert int(info['nb_read_frames']) == ticks
+    assert (info['width'], info['height']) == (640, 640)
+    raw = subprocess.run(['ffmpeg', '-v', 'error', '-i', str(video), '-f', 'rawvideo',
+                          '-pix_fmt', 'rgb24', '-'], capture_output=True, check=True).stdout
+    frames = np.frombuffer(raw, np.uint8).reshape(ticks, 640, 640, 3).astype(int)
+    change = np.abs(np.diff(frames, axis=0)).sum(axis=(1, 2, 3))
+    assert np.all(change > 0), np.nonzero(change == 0)
+    assert (run / 'figures' / 'run_frame.png').stat().st_size > 10_000
+
+
+@pytest.mark.ros
+def test_a_frame_shows_each_robot_in_its_colour(run, tmp_path):
+    data = read_bag(run)
+    metrics = compute_metrics(data)
+    row = len(data.t) // 2
+    path = save_frame(data, metrics, row, tmp_path / 'frame.png')
+    pixels = np.asarray(Image.open(path).convert('RGB')).astype(int)
+    assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 50        # not blank
+    renderer = FrameRenderer(data, metrics)
+    try:
+        assert np.array_equal(renderer.render(row), pixels)
+        ax = renderer.fig.axes[0]
+        height = pixels.shape[0]
+        for i in range(N):
+            x, y, theta = data.states[row, i, :3]     # half a radius beside the heading line
+            side = 0.5 * data.scenario.radius
+            px, py = ax.transData.transform((x - side * np.sin(theta), y + side * np.cos(theta)))
+            seen = pixels[height - int(round(py)), int(round(px))]
+            want = (np.array(robot_colour(i)) if data.live[row, i] else np.full(3, 0.6))
+            assert np.abs(seen / 255 - want).max() < 0.2, (i, seen, want)
+    finally:
+        renderer.close()
+    assert not data.live[row, 1]                                     # grey: it was dropped
+
+
+@pytest.mark.ros
+def test_without_ffmpeg_the_animation_is_a_gif(run, tmp_path):
+    data = read_bag(run)
+    path = write_video(data, compute_metrics(data), tmp_path, 'gif')
+    with Image.open(path) as gif:
+        assert gif.size == (320, 320)
+        assert gif.n_frames == min(len(data.t), 100)    # at most 10 frames/s over 10 s
+
+
+def test_a_bag_without_odometry_gets_no_video_and_a_message_naming_the_topics(tmp_path):
+    store = get_typestore(Stores.ROS2_JAZZY)
+    scenario = load_scenario(S3, [f'robots.count={N}'])
+    bag = tmp_path / 'bag'
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection('/coverage/scenario', 'std_msgs/msg/String',
+                                     typestore=store)
+        msg = store.types['std_msgs/msg/String'](data=yaml.safe_dump(scenario.raw))
+        writer.write(conn, 1, store.serialize_cdr(msg, 'std_msgs/msg/String'))
+    res = subprocess.run([str(executable('coverage')), 'analyze', str(bag), '--video'],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert "/robot_0/odom', '/robot_1/odom', '/robot_2/odom'" in res.stderr
+    assert not (tmp_path / 'figures' / 'run.mp4').exists()
