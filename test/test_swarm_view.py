@@ -1,0 +1,128 @@
+"""The swarm view and its markers without ROS processes: what is drawn, what is refused."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from visualization_msgs.msg import Marker
+
+from coverage_agents.density import density_from_config
+from coverage_agents.geometry import ConvexDomain
+from coverage_sim.animation import frame_plan
+from coverage_sim.markers import ROBOT_IDS, swarm_markers
+from coverage_sim.swarm_view import SwarmView, circle, ellipse, robot_colour
+
+DOMAIN = ConvexDomain.rectangle(2.0, 2.0)
+DENSITY = density_from_config({'type': 'gaussian_mixture', 'components': [
+    {'mean': [0.5, 0.5], 'sigma': 0.2},
+    {'mean': [1.5, 1.5], 'covariance': [[0.09, 0.03], [0.03, 0.04]]}]})
+CELL = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
+
+
+def view(**kw):
+    return SwarmView(frame_id='world', domain=DOMAIN, stale_after=0.5, team_size=3, **kw)
+
+
+def good_state(swarm, i=0, t=1.0, **kw):
+    fields = dict(robot_id=i, name=f'robot_{i}', frame_id='world', x=0.5, y=0.5, theta=0.3,
+                  v=0.1, w=0.0, radius=0.08, stamp=t)
+    fields.update(kw)
+    return swarm.add_state(**fields)
+
+
+@pytest.mark.parametrize('bad', [
+    {'x': math.nan}, {'theta': math.inf}, {'stamp': math.nan}, {'frame_id': 'map'},
+    {'name': 'robot_7'}, {'robot_id': 3, 'name': 'robot_3'}, {'v': 1e9}, {'radius': 0.0},
+    {'x': 1e6}, {'y': -50.0}])
+def test_a_state_an_agent_would_refuse_draws_nothing_and_is_counted(bad):
+    v = view()
+    assert not good_state(v, **bad)
+    assert v.rejected == 1 and v.last_rejection
+    assert v.frame(1.0) == ([], [])
+
+
+def test_a_bad_cell_is_refused_and_the_robot_is_drawn_without_it():
+    v = view()
+    assert good_state(v)
+    assert not v.add_status(0, 'world', [(0.0, 0.0), (math.nan, 0.0), (1.0, 1.0)],
+                            (0.5, 0.5), 1.0)
+    assert not v.add_status(0, 'odom', CELL, (0.5, 0.5), 1.0)
+    assert not v.add_status(0, 'world', CELL, (500.0, 0.5), 1.0)
+    assert v.rejected == 3
+    robots, _ = v.frame(1.0)
+    assert robots[0].cell is None
+    assert v.add_status(0, 'world', CELL, (0.5, 0.5), 1.0)
+    assert v.frame(1.0)[0][0].cell.polygon == tuple(CELL)
+
+
+def test_an_older_state_does_not_replace_a_newer_one():
+    v = view()
+    assert good_state(v, t=2.0, x=1.0)
+    assert not good_state(v, t=1.0, x=0.2)
+    assert v.frame(2.0)[0][0].state.x == 1.0
+
+
+def test_a_silent_robot_leaves_once_and_comes_back_with_a_fresh_state():
+    v = view()
+    good_state(v, 0, t=1.0)
+    good_state(v, 1, t=1.0)
+    good_state(v, 0, t=1.6)
+    robots, left = v.frame(1.6)
+    assert [r.robot_id for r in robots] == [0] and left == [1]
+    assert v.frame(1.7) == (v.frame(1.7)[0], [])          # reported once
+    good_state(v, 1, t=1.7)
+    assert [r.robot_id for r in v.frame(1.7)[0]] == [0, 1]
+
+
+def test_markers_of_a_robot_have_fixed_ids_and_a_leaver_gets_deletes():
+    v = view()
+    good_state(v, 0)
+    good_state(v, 1)
+    v.add_status(0, 'world', CELL, (0.5, 0.5), 1.0)
+    robots, _ = v.frame(1.0)
+    array = swarm_markers(robots, [2], frame_id='world', stamp=1.0, domain=DOMAIN,
+                          density=DENSITY, avoidance=True, repulsion_radius=0.2,
+                          detection_radius=0.3)
+    by_ns = {}
+    for m in array.markers:
+        by_ns.setdefault((m.ns, m.action), set()).add(m.id)
+        assert m.header.frame_id == 'world'
+    assert by_ns[('robot_0', Marker.ADD)] == set(ROBOT_IDS.values())
+    assert by_ns[('robot_1', Marker.ADD)] == set(ROBOT_IDS.values()) - {2, 3, 4}  # no cell
+    assert by_ns[('robot_2', Marker.DELETE)] == set(ROBOT_IDS.values())
+    assert by_ns[('density', Marker.ADD)] == {0, 1, 2, 100, 101, 102}
+    rings = {m.id: m for m in array.markers if m.ns == 'robot_0' and m.id in (5, 6)}
+    centre = np.array([0.5, 0.5])
+    for mid, r in ((5, 0.3), (6, 0.2)):
+        pts = np.array([(p.x, p.y) for p in rings[mid].points])
+        assert np.allclose(np.hypot(*(pts - centre).T), r)
+    off = swarm_markers(robots, [], frame_id='world', stamp=1.0, domain=DOMAIN,
+                        density=DENSITY, avoidance=False, repulsion_radius=0.2,
+                        detection_radius=0.3)
+    assert not {(m.ns, m.id) for m in off.markers} & {('robot_0', 5), ('robot_0', 6)}
+
+
+def test_outlines_and_colours():
+    pts = np.array(circle((1.0, 2.0), 0.5))
+    assert np.allclose(np.hypot(pts[:, 0] - 1.0, pts[:, 1] - 2.0), 0.5)
+    assert np.allclose(pts[0], pts[-1])
+    cov = np.array([[0.09, 0.03], [0.03, 0.04]])
+    e = np.array(ellipse((0.0, 0.0), cov, 2.0))
+    mahalanobis = np.einsum('ij,jk,ik->i', e, np.linalg.inv(cov), e)
+    assert np.allclose(mahalanobis, 4.0)
+    colours = [robot_colour(i) for i in range(20)]
+    assert len(set(colours)) == 20 and all(0.0 <= c <= 1.0 for rgb in colours for c in rgb)
+    assert min(np.abs(np.subtract(colours[i], colours[i + 1])).max() for i in range(19)) > 0.2
+
+
+@pytest.mark.parametrize('ticks, sim_time, frames, fps', [
+    (61, 3.0, 61, 6),          # short: every tick, stretched to 10 s
+    (401, 20.0, 400, 20),      # 20 s at 20 frames/s
+    (2401, 120.0, 400, 20),    # long: subsampled to 20 s
+    (1, 0.0, 1, 1)])
+def test_frame_plan_keeps_a_video_between_10_and_20_seconds(ticks, sim_time, frames, fps):
+    rows, rate = frame_plan(ticks, sim_time)
+    assert (len(rows), rate) == (frames, fps)
+    assert rows[0] == 0 and rows[-1] == ticks - 1 and rows == sorted(set(rows))
