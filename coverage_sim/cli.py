@@ -56,6 +56,8 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument('--reuse', action='store_true',
                      help='analyse earlier runs of the same scenarios in --out again instead '
                           'of running them (engine ros)')
+    rep.add_argument('--video', action='store_true',
+                     help='also an animation of seed 1 of each case (<case>/figures/run.mp4)')
     sub.add_parser('bench', help='benchmarks: agent step, accuracy, swarm, transport, system '
                                  '(coverage bench --help)', add_help=False)
     sim = sub.add_parser('simulate', help='the reference simulation, one process, no ROS')
@@ -130,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         reproduce(Path(args.out), args.seeds, args.engine, args.set,
                   tuple(args.case or CASES), readme=Path(args.readme) if args.readme else None,
-                  reuse=args.reuse)
+                  reuse=args.reuse, video=args.video)
         return 0
     if args.command == 'simulate':
         from coverage_sim.reference import simulate

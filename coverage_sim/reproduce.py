@@ -63,8 +63,9 @@ def _delta(scenario: Scenario) -> float:
 
 
 def run_case(name: str, scenarios_dir: Path, out: Path, seeds: int, engine: str,
-             overrides: list[str], reuse: bool = False) -> CaseResult:
-    """Run one case for seeds 1..``seeds``; figures of seed 1 in out/<case>/figures.
+             overrides: list[str], reuse: bool = False, video: bool = False) -> CaseResult:
+    """Run one case for seeds 1..``seeds``; figures of seed 1 in out/<case>/figures (with
+    ``video``, also its animation, run.mp4 or run.gif).
 
     ``reuse`` (engine ros): analyse the bag of an earlier run in the same place instead of
     running again, when its scenario.yaml is the one this case resolves to.
@@ -95,6 +96,9 @@ def run_case(name: str, scenarios_dir: Path, out: Path, seeds: int, engine: str,
         (run_dir / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
         if seed == 1:
             write_figures(data, metrics, out / name / 'figures')
+            if video:
+                from coverage_sim.animation import write_video
+                write_video(data, metrics, out / name / 'figures')
         sums.append(result)
         h_inc.append(int(np.sum(np.diff(metrics.H) > 1e-12 * abs(metrics.H[0]))))
         worst.append(metrics.max_error_final)
@@ -215,15 +219,18 @@ def claims(results: list[CaseResult]) -> str:
 def reproduce(out: Path, seeds: int = 1, engine: str = 'ros',
               overrides: list[str] | None = None, cases: tuple[str, ...] = CASES,
               scenarios_dir: Path | None = None, readme: Path | None = None,
-              reuse: bool = False) -> Path:
-    """Run the cases, write out/report.md (and report.html); returns the report path."""
+              reuse: bool = False, video: bool = False) -> Path:
+    """Run the cases, write out/report.md (and report.html); returns the report path.
+    ``video``: an animation of seed 1 of each case in out/<case>/figures.
+    """
     scenarios_dir = scenarios_dir or Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
     out.mkdir(parents=True, exist_ok=True)
     overrides = list(overrides or [])
     results = []
     for name in cases:
         print(f'[coverage reproduce] {name}: {seeds} seed(s), engine {engine}', flush=True)
-        results.append(run_case(name, scenarios_dir, out, seeds, engine, overrides, reuse))
+        results.append(run_case(name, scenarios_dir, out, seeds, engine, overrides, reuse,
+                                video))
     command = (f'coverage reproduce --out {out} --seeds {seeds} --engine {engine}' +
                ''.join(f' --set {o}' for o in overrides))
     body = ["# Reproduction of the paper's Sect. 5\n",

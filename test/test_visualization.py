@@ -203,3 +203,13 @@ def test_a_bag_without_odometry_gets_no_video_and_a_message_naming_the_topics(tm
     assert res.returncode == 2
     assert "/robot_0/odom', '/robot_1/odom', '/robot_2/odom'" in res.stderr
     assert not (tmp_path / 'figures' / 'run.mp4').exists()
+
+
+def test_reproduce_makes_an_animation_per_case_with_video(tmp_path):
+    res = subprocess.run([str(executable('coverage')), 'reproduce', '--out', str(tmp_path),
+                          '--case', 's1_gaussian', '--case', 's3_bimodal', '--engine',
+                          'reference', '--set', 'duration=0.5', '--set', 'robots.count=3',
+                          '--video'], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    for case in ('s1_gaussian', 's3_bimodal'):
+        assert int(probe(tmp_path / case / 'figures' / 'run.mp4')['nb_read_frames']) == 11
