@@ -8,6 +8,7 @@ t = 1 s, so it must leave the markers with a DELETE.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 from collections import defaultdict
 
@@ -213,3 +214,43 @@ def test_reproduce_makes_an_animation_per_case_with_video(tmp_path):
     assert res.returncode == 0, res.stderr
     for case in ('s1_gaussian', 's3_bimodal'):
         assert int(probe(tmp_path / case / 'figures' / 'run.mp4')['nb_read_frames']) == 11
+
+
+@pytest.mark.ros
+def test_the_visualizer_draws_only_states_an_agent_would_accept(tmp_path):
+    import time
+
+    from test_faults import Probe
+    from visualization_msgs.msg import MarkerArray
+
+    from coverage_agents.ros_common import RELIABLE
+    from ros_helpers import ros_env, stop, wait_for_line
+
+    domain = private_domain()
+    log = tmp_path / 'visualizer.log'
+    with open(log, 'wb') as sink:
+        proc = subprocess.Popen([str(executable('visualizer')), '--ros-args', '-p',
+                                 'expected_robots:=3', '-p', 'stale_after:=1e6'],
+                                stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    try:
+        assert wait_for_line(log, 'markers on /coverage/markers')
+        with Probe(domain) as probe:
+            arrays = []
+            probe.node.create_subscription(MarkerArray, '/coverage/markers', arrays.append,
+                                           RELIABLE)
+            assert probe.wait_for(
+                lambda: probe.node.count_subscribers('/coverage/agent_states') > 1 and arrays)
+            now = time.time()
+            probe.state(0, 1, 0.5, 0.5, stamp=now)                    # good
+            probe.state(1, 1, math.nan, 0.5, stamp=now)               # NaN
+            probe.state(2, 1, 1.5, 1.5, frame='map', stamp=now)       # foreign frame
+            probe.state(7, 1, 1.5, 1.5, stamp=now)                    # not in the team
+            probe.state(1, 1, 1.5, 1.5, name='robot_2', stamp=now)    # name and id disagree
+            probe.spin(1.0)
+            drawn = {m.ns for m in arrays[-1].markers if m.ns.startswith('robot_')}
+            assert drawn == {'robot_0'}
+    finally:
+        assert stop(proc) == 0
+    text = log.read_text()
+    assert 'not drawn: robot 1: a non-finite state' in text
+    assert '5 states or cells not drawn' not in text and '4 states or cells not drawn' in text
