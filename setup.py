@@ -30,6 +30,7 @@ setup(
             'simulator = coverage_sim.simulator_node:main',
             'recorder = coverage_sim.recorder_node:main',
             'visualizer = coverage_sim.visualizer_node:main',
+            'live_view = coverage_sim.live_node:main',
             'coverage = coverage_sim.cli:main',
         ],
     },

@@ -79,8 +79,8 @@ class FrameRenderer:
         self.data = data
         self.metrics = metrics
         sc = data.scenario
-        dpi = 100
-        self.fig = plt.figure(figsize=(size / dpi, size / dpi), dpi=dpi)
+        # One layout in inches; the size in pixels only changes the resolution.
+        self.fig = plt.figure(figsize=(6.4, 6.4), dpi=size / 6.4)
         ax = self.fig.add_axes((0.08, 0.07, 0.9, 0.86))
         verts = np.asarray(sc.domain.vertices)
         lo, hi = verts.min(axis=0), verts.max(axis=0)

@@ -28,6 +28,12 @@ def _parser() -> argparse.ArgumentParser:
                      help='container mode: K agent nodes per process (default 1)')
     run.add_argument('--no-markers', action='store_true',
                      help='do not start the visualization node (markers on /coverage/markers)')
+    run.add_argument('--live', action='store_true',
+                     help='serve the markers and odometry to the Foxglove app over WebSocket '
+                          '(open ws://HOST:PORT in Foxglove)')
+    run.add_argument('--live-host', default='127.0.0.1', help='address of --live (default '
+                                                              '127.0.0.1)')
+    run.add_argument('--live-port', type=int, default=8765, help='port of --live (default 8765)')
     run.add_argument('--fault', action='append', default=[], metavar='ACTION:TARGET@T',
                      help='inject a fault at sim time T: kill (SIGKILL), term (SIGTERM) or '
                           'restart robot_<i>, simulator or recorder, e.g. kill:robot_2@3')
@@ -95,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             print(f'coverage: {exc}', file=sys.stderr)
             return 2
+        if not 0 < args.live_port < 65536:
+            print('coverage: --live-port must be in 1..65535', file=sys.stderr)
+            return 2
         if args.robots_per_process < 1:
             print('coverage: --robots-per-process must be >= 1', file=sys.stderr)
             return 2
@@ -102,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
             return execute(scenario, out, scenario.mode, progress=not args.no_progress,
                            domain_id=args.domain_id, faults=faults,
                            robots_per_process=args.robots_per_process,
-                           markers=not args.no_markers)
+                           markers=not args.no_markers,
+                           live=(args.live_host, args.live_port) if args.live else None)
         except ValueError as exc:   # raised before any process starts or anything is written
             print(f'coverage: {exc}', file=sys.stderr)
             return 2

@@ -29,6 +29,7 @@ LOCALHOST_PARTICIPANTS = 32
 SIMULATOR_MODULE = 'coverage_sim.simulator_node'
 RECORDER_MODULE = 'coverage_sim.recorder_node'
 VISUALIZER_MODULE = 'coverage_sim.visualizer_node'
+LIVE_MODULE = 'coverage_sim.live_node'
 
 
 def _die_with_parent() -> None:
@@ -198,21 +199,23 @@ class Fault:
 
 def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             domain_id: int | None = None, faults: list[Fault] | None = None,
-            robots_per_process: int = 1, markers: bool = True) -> int:
+            robots_per_process: int = 1, markers: bool = True,
+            live: tuple[str, int] | None = None) -> int:
     """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C).
 
     ``faults`` are injected when the simulator's clock passes their time (see :class:`Fault`);
     a fault on robot_<i> acts on the process hosting it (in container mode, with its
     co-hosted robots). ``robots_per_process`` K > 1 hosts K agent nodes per process
     (agent_container). ``markers`` starts the visualization node (markers on
-    /coverage/markers, recorded); the simulator does not wait for it.
+    /coverage/markers, recorded); the simulator does not wait for it. ``live`` (host, port)
+    serves the markers and the odometry to the Foxglove app over WebSocket.
     """
     from coverage_sim.analysis import analyze
 
     agent_processes = -(-scenario.n_robots // robots_per_process)
     env_check = run_environment(domain_id)
-    # simulator, recorder, the runner's own node and the visualizer
-    participants = agent_processes + 3 + int(markers)
+    # simulator, recorder, the runner's own node, the visualizer and the live view
+    participants = agent_processes + 3 + int(markers) + int(live is not None)
     if env_check.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST' and \
             participants > LOCALHOST_PARTICIPANTS:
         raise ValueError(
@@ -263,6 +266,10 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         if markers:
             run.start('visualizer', 'visualizer', VISUALIZER_MODULE,
                       ['--params-file', str(paths['agents'])])
+        if live is not None:
+            run.start('live_view', 'visualizer', LIVE_MODULE, [
+                '-p', f'robot_count:={n}', '-p', f'host:={live[0]}', '-p', f'port:={live[1]}',
+                '-p', 'use_sim_time:=true'])
         simulator = run.start('simulator', 'simulator', SIMULATOR_MODULE,
                               ['--params-file', str(paths['simulator'])])
         while True:

@@ -2,13 +2,17 @@
 recorder's rosbags path) and the animation made from that bag.
 
 One short run of three robots with avoidance serves every assertion; robot_1 is killed at
-t = 1 s, so it must leave the markers with a DELETE.
+t = 1 s, so it must leave the markers with a DELETE. The run is served live (--live) to a
+WebSocket client speaking Foxglove's protocol while it runs.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
+import socket
+import struct
 import subprocess
 from collections import defaultdict
 
@@ -23,9 +27,10 @@ from rosbags.typesys import Stores, get_typestore
 
 from coverage_sim.analysis import compute_metrics, read_bag
 from coverage_sim.animation import FrameRenderer, save_frame, write_video
+from coverage_sim.bagtypes import coverage_typestore
 from coverage_sim.scenario import load_scenario
 from coverage_sim.swarm_view import robot_colour
-from ros_helpers import ROOT, coverage, executable, private_domain
+from ros_helpers import ROOT, executable, private_domain, ros_env, stop, wait_for_line
 
 S3 = ROOT / 'config' / 'scenarios' / 's3_bimodal.yaml'
 N = 3
@@ -36,14 +41,93 @@ def stamp(header):
     return header.stamp.sec + header.stamp.nanosec * 1e-9
 
 
+def free_port():
+    with socket.socket() as sock:
+        sock.bind(('127.0.0.1', 0))
+        return sock.getsockname()[1]
+
+
+async def foxglove_client(port, proc, wanted):
+    """Subscribe to every channel the live view advertises; the messages received per topic
+    (the CDR payloads) until ``wanted`` of each came or the run ended.
+    """
+    import websockets
+    while True:
+        try:
+            ws = await websockets.connect(f'ws://127.0.0.1:{port}',
+                                          subprotocols=['foxglove.sdk.v1'])
+            break
+        except OSError:
+            assert proc.poll() is None, 'the run ended before the live view was up'
+            await asyncio.sleep(0.1)
+    channels, topics, received = {}, {}, defaultdict(list)
+    async with ws:
+        while proc.poll() is None:
+            try:
+                message = await asyncio.wait_for(ws.recv(), 1.0)
+            except TimeoutError:
+                continue
+            except websockets.ConnectionClosed:     # the run ended, the live view with it
+                break
+            if isinstance(message, str):
+                info = json.loads(message)
+                if info['op'] == 'advertise':
+                    subs = []
+                    for k, channel in enumerate(info['channels'], start=len(topics) + 1):
+                        channels[channel['topic']] = channel
+                        topics[k] = channel['topic']
+                        subs.append({'id': k, 'channelId': channel['id']})
+                    await ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
+                continue
+            opcode, sub, _ = struct.unpack_from('<BIQ', message)
+            assert opcode == 1                                   # MessageData
+            received[topics[sub]].append(message[13:])
+            if len(topics) and all(len(received[t]) >= wanted for t in topics.values()):
+                break
+    return channels, received
+
+
 @pytest.fixture(scope='module')
-def run(tmp_path_factory):
+def live_run(tmp_path_factory):
+    """The one run of this module (served live to a Foxglove WebSocket client as it runs)."""
     out = tmp_path_factory.mktemp('viz') / 'run'
-    res = coverage(['run', str(S3), '--out', str(out), '--no-progress', '--seed', '2',
-                    '--set', f'robots.count={N}', '--duration', '5',
-                    '--fault', 'kill:robot_1@1'], private_domain())
-    assert res.returncode == 0, res.stdout + res.stderr
-    return out
+    port = free_port()
+    proc = subprocess.Popen([str(executable('coverage')), 'run', str(S3), '--out', str(out),
+                             '--no-progress', '--seed', '2', '--set', f'robots.count={N}',
+                             '--duration', '5', '--fault', 'kill:robot_1@1', '--live',
+                             '--live-port', str(port)],
+                            env=ros_env(private_domain()), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    try:
+        live = asyncio.run(foxglove_client(port, proc, wanted=5))
+        output = proc.communicate(timeout=300)[0]
+    finally:
+        if proc.poll() is None:
+            stop(proc)
+    assert proc.returncode == 0, output
+    return out, live
+
+
+@pytest.fixture(scope='module')
+def run(live_run):
+    return live_run[0]
+
+
+@pytest.mark.ros
+def test_the_live_view_serves_markers_and_odometry_to_a_websocket_client(live_run):
+    _, (channels, received) = live_run
+    wanted = {'/coverage/markers', *(f'/robot_{i}/odom' for i in range(N))}
+    assert set(channels) == wanted
+    store = coverage_typestore()
+    for topic in wanted:
+        channel = channels[topic]
+        assert (channel['encoding'], channel['schemaEncoding']) == ('cdr', 'ros2msg')
+        assert len(received[topic]) >= 5, {t: len(m) for t, m in received.items()}
+        msg = store.deserialize_cdr(received[topic][-1], channel['schemaName'])
+        if topic == '/coverage/markers':
+            assert {m.ns for m in msg.markers} >= {'robot_0', 'domain', 'density'}
+        else:
+            assert msg.header.frame_id == 'world' and math.isfinite(msg.pose.pose.position.x)
 
 
 @pytest.fixture(scope='module')
@@ -173,9 +257,10 @@ def test_a_frame_shows_each_robot_in_its_colour(run, tmp_path):
             x, y, theta = data.states[row, i, :3]     # half a radius beside the heading line
             side = 0.5 * data.scenario.radius
             px, py = ax.transData.transform((x - side * np.sin(theta), y + side * np.cos(theta)))
-            seen = pixels[height - int(round(py)), int(round(px))]
+            r, c = height - int(round(py)), int(round(px))
+            seen = np.median(pixels[r - 3:r + 4, c - 3:c + 4].reshape(-1, 3), axis=0)
             want = (np.array(robot_colour(i)) if data.live[row, i] else np.full(3, 0.6))
-            assert np.abs(seen / 255 - want).max() < 0.2, (i, seen, want)
+            assert np.abs(seen / 255 - want).max() < 0.2, (i, seen, want, data.live[row])
     finally:
         renderer.close()
     assert not data.live[row, 1]                                     # grey: it was dropped
@@ -224,7 +309,7 @@ def test_the_visualizer_draws_only_states_an_agent_would_accept(tmp_path):
     from visualization_msgs.msg import MarkerArray
 
     from coverage_agents.ros_common import RELIABLE
-    from ros_helpers import ros_env, stop, wait_for_line
+    from ros_helpers import ros_env, stop
 
     domain = private_domain()
     log = tmp_path / 'visualizer.log'
