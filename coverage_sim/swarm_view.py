@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coverage_agents.density import Density
-from coverage_agents.geometry import ConvexDomain
+from coverage_agents.validation import StateBounds, state_problem
 
 Point = tuple[float, float]
 Colour = tuple[float, float, float]
@@ -109,19 +109,18 @@ class RobotFrame:
 class SwarmView:
     """The latest accepted state and cell per robot, and which robots have left.
 
-    A state or status is accepted only when an agent would accept it (finite, within
-    ``max_speed`` and ``position_bound`` m of the domain, in ``frame_id``, a name matching
-    its id, an id in the team when ``team_size`` > 0); anything else is counted in
-    ``rejected`` with its reason in ``last_rejection`` and draws nothing. A robot whose
-    newest state is older than ``stale_after`` [s] at :meth:`frame` time has left.
+    A state or status is accepted only when an agent would accept it: in ``frame_id``, a
+    name matching its id, an id in the team when ``team_size`` > 0, a finite stamp, and
+    values a robot can have (:func:`coverage_agents.validation.state_problem` with the
+    agents' ``bounds``; every cell vertex and the centroid within the bounds' box). Anything
+    else is counted in ``rejected`` with its reason in ``last_rejection`` and draws nothing.
+    A robot whose newest state is older than ``stale_after`` [s] at :meth:`frame` has left.
     """
 
     frame_id: str
-    domain: ConvexDomain
+    bounds: StateBounds
     stale_after: float
     team_size: int = 0
-    max_speed: float = 100.0
-    position_bound: float = 10.0
     rejected: int = 0
     last_rejection: str = ''
     states: dict[int, StateView] = field(default_factory=dict)
@@ -139,22 +138,17 @@ class SwarmView:
             return f'unknown robot {robot_id} (the team is 0..{self.team_size - 1})'
         return None
 
-    def _far(self, x: float, y: float) -> bool:
-        return self.domain.boundary_distance((x, y)) < -self.position_bound
-
     def add_state(self, robot_id: int, name: str, frame_id: str, x: float, y: float,
                   theta: float, v: float, w: float, radius: float, stamp: float) -> bool:
         """Take an AgentState's fields; True when accepted (newer states replace older)."""
         problem = self._id_problem(robot_id, frame_id)
         if problem is not None:
             return self._reject(problem)
-        if not all(math.isfinite(value) for value in (x, y, theta, v, w, radius, stamp)):
-            return self._reject(f'robot {robot_id}: a non-finite state')
         if name != f'robot_{robot_id}':
             return self._reject(f'robot {robot_id}: name {name!r} does not match the id')
-        if abs(v) > self.max_speed or abs(w) > self.max_speed or \
-                not 0.0 < radius <= self.position_bound or self._far(x, y):
-            return self._reject(f'robot {robot_id}: implausible state')
+        problem = state_problem(self.bounds, x, y, theta, v, w, radius)
+        if problem is not None or not math.isfinite(stamp):
+            return self._reject(f'robot {robot_id}: {problem or f"non-finite stamp {stamp}"}')
         known = self.states.get(robot_id)
         if known is not None and stamp < known.stamp:
             return self._reject(f'robot {robot_id}: a state older than the one known')
@@ -167,11 +161,12 @@ class SwarmView:
         problem = self._id_problem(robot_id, frame_id)
         if problem is not None:
             return self._reject(problem)
-        values = [stamp, *centroid, *(c for p in polygon for c in p)]
-        if not all(math.isfinite(value) for value in values):
-            return self._reject(f'robot {robot_id}: a non-finite cell')
-        if any(self._far(x, y) for x, y in [*polygon, centroid]):
-            return self._reject(f'robot {robot_id}: a cell far outside the domain')
+        if not math.isfinite(stamp):
+            return self._reject(f'robot {robot_id}: cell with a non-finite stamp {stamp}')
+        for x, y in [*polygon, centroid]:
+            problem = state_problem(self.bounds, x, y, 0.0, 0.0, 0.0)
+            if problem is not None:
+                return self._reject(f'robot {robot_id}: cell or centroid with {problem}')
         known = self.cells.get(robot_id)
         if known is not None and stamp < known.stamp:
             return self._reject(f'robot {robot_id}: a cell older than the one known')

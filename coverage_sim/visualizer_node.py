@@ -35,15 +35,14 @@ from coverage_sim.swarm_view import SwarmView
 
 #: The agents' parameters the drawing needs (the same names and meanings as theirs).
 SHARED = ('frame_id', 'radius', 'avoidance', 'repulsion_radius', 'detection_radius',
-          'staleness', 'domain_vertices', 'density_type', 'density_normalization',
-          'density_offset', 'density_weights', 'density_means', 'density_sigmas',
-          'density_covariances')
+          'staleness', 'max_speed_accepted', 'max_yaw_rate_accepted', 'domain_vertices',
+          'density_type', 'density_normalization', 'density_offset', 'density_weights',
+          'density_means', 'density_sigmas', 'density_covariances')
 PARAMETERS = {
     'marker_rate': (10.0, 'Marker arrays published per second (on the node clock), > 0.'),
     'stale_after': (0.0, 'A robot whose newest state is older than this [s] has left and its '
                          "markers are deleted; 0 means the agents' staleness."),
     'expected_robots': EXTRA_PARAMETERS['expected_robots'],
-    'max_speed_accepted': EXTRA_PARAMETERS['max_speed_accepted'],
 }
 
 
@@ -66,9 +65,8 @@ class Visualizer(Node):
         team = int(own['expected_robots'])
         if team < 0:
             raise ValueError(f'expected_robots must be >= 0, got {team}')
-        self.view = SwarmView(frame_id=self.config.frame_id, domain=self.config.domain,
-                              stale_after=stale, team_size=team,
-                              max_speed=float(own['max_speed_accepted']))
+        self.view = SwarmView(frame_id=self.config.frame_id, bounds=self.config.bounds,
+                              stale_after=stale, team_size=team)
         self.last_warning = -math.inf
         self.published = 0
         self.pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, RELIABLE)

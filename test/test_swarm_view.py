@@ -10,6 +10,7 @@ from visualization_msgs.msg import Marker
 
 from coverage_agents.density import density_from_config
 from coverage_agents.geometry import ConvexDomain
+from coverage_agents.validation import StateBounds
 from coverage_sim.animation import frame_plan
 from coverage_sim.markers import ROBOT_IDS, swarm_markers
 from coverage_sim.swarm_view import SwarmView, circle, ellipse, robot_colour
@@ -22,7 +23,8 @@ CELL = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
 
 
 def view(**kw):
-    return SwarmView(frame_id='world', domain=DOMAIN, stale_after=0.5, team_size=3, **kw)
+    return SwarmView(frame_id='world', bounds=StateBounds.for_domain(DOMAIN, 10.0, 100.0),
+                     stale_after=0.5, team_size=3, **kw)
 
 
 def good_state(swarm, i=0, t=1.0, **kw):
@@ -34,8 +36,8 @@ def good_state(swarm, i=0, t=1.0, **kw):
 
 @pytest.mark.parametrize('bad', [
     {'x': math.nan}, {'theta': math.inf}, {'stamp': math.nan}, {'frame_id': 'map'},
-    {'name': 'robot_7'}, {'robot_id': 3, 'name': 'robot_3'}, {'v': 1e9}, {'radius': 0.0},
-    {'x': 1e6}, {'y': -50.0}])
+    {'name': 'robot_7'}, {'robot_id': 3, 'name': 'robot_3'}, {'v': 1e9}, {'w': 1e3},
+    {'radius': -0.1}, {'radius': 5.0}, {'x': 1e6}, {'y': -50.0}, {'x': 1e308}])
 def test_a_state_an_agent_would_refuse_draws_nothing_and_is_counted(bad):
     v = view()
     assert not good_state(v, **bad)

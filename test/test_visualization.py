@@ -337,5 +337,5 @@ def test_the_visualizer_draws_only_states_an_agent_would_accept(tmp_path):
     finally:
         assert stop(proc) == 0
     text = log.read_text()
-    assert 'not drawn: robot 1: a non-finite state' in text
+    assert 'not drawn: robot 1: non-finite x (nan)' in text
     assert '5 states or cells not drawn' not in text and '4 states or cells not drawn' in text
