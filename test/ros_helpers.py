@@ -62,3 +62,18 @@ def wait_for_line(path: Path, text: str, timeout: float = 30.0) -> bool:
 
 
 PYTHON = sys.executable
+
+
+def scenario_only_bag(bag: Path, scenario_raw: dict) -> Path:
+    """Write a rosbag2 (MCAP) at ``bag`` holding only the scenario on /coverage/scenario."""
+    import yaml
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection('/coverage/scenario', 'std_msgs/msg/String',
+                                     typestore=store)
+        msg = store.types['std_msgs/msg/String'](data=yaml.safe_dump(scenario_raw))
+        writer.write(conn, 1, store.serialize_cdr(msg, 'std_msgs/msg/String'))
+    return bag

@@ -9,15 +9,12 @@ import subprocess
 
 import numpy as np
 import pytest
-import yaml
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 
 from coverage_sim.analysis import BagError, analyze, compute_metrics, read_bag
 from coverage_sim.reference import simulate
 from coverage_sim.reproduce import CASES, README_BEGIN, README_END, reproduce
 from coverage_sim.scenario import load_scenario
-from ros_helpers import ROOT, coverage, executable, private_domain
+from ros_helpers import ROOT, coverage, executable, private_domain, scenario_only_bag
 
 S1 = ROOT / 'config' / 'scenarios' / 's1_bimodal.yaml'
 PNG = b'\x89PNG\r\n\x1a\n'
@@ -81,14 +78,7 @@ def test_a_bag_cut_off_mid_file_is_analysed_up_to_its_end(recorded, tmp_path):
 
 
 def test_a_bag_without_odometry_names_the_missing_topics(tmp_path):
-    store = get_typestore(Stores.ROS2_JAZZY)
-    scenario = load_scenario(S1, ['robots.count=2'])
-    bag = tmp_path / 'bag'
-    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conn = writer.add_connection('/coverage/scenario', 'std_msgs/msg/String',
-                                     typestore=store)
-        msg = store.types['std_msgs/msg/String'](data=yaml.safe_dump(scenario.raw))
-        writer.write(conn, 1, store.serialize_cdr(msg, 'std_msgs/msg/String'))
+    bag = scenario_only_bag(tmp_path / 'bag', load_scenario(S1, ['robots.count=2']).raw)
     with pytest.raises(BagError, match=r"missing topics \['/robot_0/odom', '/robot_1/odom'\]"):
         read_bag(bag)
 

@@ -18,19 +18,24 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from PIL import Image
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 
 from coverage_sim.analysis import compute_metrics, read_bag
 from coverage_sim.animation import FrameRenderer, save_frame, write_video
 from coverage_sim.bagtypes import coverage_typestore
 from coverage_sim.scenario import load_scenario
 from coverage_sim.swarm_view import robot_colour
-from ros_helpers import ROOT, executable, private_domain, ros_env, stop, wait_for_line
+from ros_helpers import (
+    ROOT,
+    executable,
+    private_domain,
+    ros_env,
+    scenario_only_bag,
+    stop,
+    wait_for_line,
+)
 
 S3 = ROOT / 'config' / 'scenarios' / 's3_bimodal.yaml'
 N = 3
@@ -276,14 +281,7 @@ def test_without_ffmpeg_the_animation_is_a_gif(run, tmp_path):
 
 
 def test_a_bag_without_odometry_gets_no_video_and_a_message_naming_the_topics(tmp_path):
-    store = get_typestore(Stores.ROS2_JAZZY)
-    scenario = load_scenario(S3, [f'robots.count={N}'])
-    bag = tmp_path / 'bag'
-    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conn = writer.add_connection('/coverage/scenario', 'std_msgs/msg/String',
-                                     typestore=store)
-        msg = store.types['std_msgs/msg/String'](data=yaml.safe_dump(scenario.raw))
-        writer.write(conn, 1, store.serialize_cdr(msg, 'std_msgs/msg/String'))
+    bag = scenario_only_bag(tmp_path / 'bag', load_scenario(S3, [f'robots.count={N}']).raw)
     res = subprocess.run([str(executable('coverage')), 'analyze', str(bag), '--video'],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
