@@ -56,8 +56,11 @@ class LiveView(Node):
                                      lambda data, c=channel: self.forward(c, data), RELIABLE,
                                      raw=True)
         # After the channels: a client then sees them all in the first advertisement.
-        self.server = foxglove.start_server(name='nonholonomic_coverage', host=p['host'],
-                                            port=port)
+        try:
+            self.server = foxglove.start_server(name='nonholonomic_coverage', host=p['host'],
+                                                port=port)
+        except RuntimeError as exc:   # the port is taken, the host is not this machine's
+            raise ValueError(f'host {p["host"]!r}, port {port}: {exc}') from None
         self.get_logger().info(f'Foxglove live view on ws://{p["host"]}:{self.server.port} '
                                f'(markers and the odometry of {n} robots)')
 

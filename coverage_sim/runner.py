@@ -215,13 +215,14 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     agent_processes = -(-scenario.n_robots // robots_per_process)
     env_check = run_environment(domain_id)
     # simulator, recorder, the runner's own node, the visualizer and the live view
-    participants = agent_processes + 3 + int(markers) + int(live is not None)
+    others = 3 + int(markers) + int(live is not None)
+    participants = agent_processes + others
     if env_check.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST' and \
             participants > LOCALHOST_PARTICIPANTS:
         raise ValueError(
             f'{participants} ROS processes, but localhost discovery (rmw_fastrtps) finds at '
             f'most {LOCALHOST_PARTICIPANTS} on one host: use --robots-per-process '
-            f'{-(-scenario.n_robots // (LOCALHOST_PARTICIPANTS - 3))} or more')
+            f'{-(-scenario.n_robots // (LOCALHOST_PARTICIPANTS - others))} or more')
     paths = prepare(scenario, out, mode, agent_processes)
     previous_term = signal.signal(signal.SIGTERM, _terminate)
     env = run_environment(domain_id)
@@ -307,6 +308,11 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                     print(f'\n[coverage] agent {c.name} exited with code '
                           f'{c.process.returncode}; the swarm goes on without it '
                           f'(see logs/{c.name}.log)', file=sys.stderr)
+                if c.role == 'visualizer' and not c.reported and c.process.poll() is not None:
+                    c.reported = True
+                    print(f'\n[coverage] {c.name} exited with code {c.process.returncode}; '
+                          f'the run goes on without it (see logs/{c.name}.log)',
+                          file=sys.stderr)
             if sim_rc is not None:
                 if sim_rc != 0:
                     print(f'\n[coverage] ERROR: the simulator exited with code {sim_rc}; see '
