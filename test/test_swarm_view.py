@@ -128,3 +128,16 @@ def test_frame_plan_keeps_a_video_between_10_and_20_seconds(ticks, sim_time, fra
     rows, rate = frame_plan(ticks, sim_time)
     assert (len(rows), rate) == (frames, fps)
     assert rows[0] == 0 and rows[-1] == ticks - 1 and rows == sorted(set(rows))
+
+
+def test_without_ffmpeg_auto_is_a_gif_and_mp4_is_refused_with_the_reason(monkeypatch):
+    import shutil
+
+    from coverage_sim.analysis import BagError
+    from coverage_sim.animation import video_format
+    monkeypatch.setattr(shutil, 'which', lambda name: None)
+    assert video_format('auto') == 'gif'
+    with pytest.raises(BagError, match='needs ffmpeg'):
+        video_format('mp4')
+    with pytest.raises(ValueError, match='auto, mp4 or gif'):
+        video_format('avi')
