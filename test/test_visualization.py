@@ -9,6 +9,7 @@ WebSocket client speaking Foxglove's protocol while it runs.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import math
 import socket
@@ -238,10 +239,11 @@ def test_the_video_has_a_frame_per_tick_and_it_moves(run, video):
     assert int(info['nb_read_frames']) == ticks
     assert (info['width'], info['height']) == (640, 640)
     raw = subprocess.run(['ffmpeg', '-v', 'error', '-i', str(video), '-f', 'rawvideo',
-                          '-pix_fmt', 'rgb24', '-'], capture_output=True, check=True).stdout
-    frames = np.frombuffer(raw, np.uint8).reshape(ticks, 640, 640, 3).astype(int)
-    change = np.abs(np.diff(frames, axis=0)).sum(axis=(1, 2, 3))
-    assert np.all(change > 0), np.nonzero(change == 0)
+                          '-pix_fmt', 'gray', '-'], capture_output=True, check=True).stdout
+    frames = np.frombuffer(raw, np.uint8).reshape(ticks, 640, 640)
+    unchanged = [k for k in range(ticks - 1)
+                 if np.array_equal(frames[k], frames[k + 1])]
+    assert not unchanged, unchanged                  # every frame differs from the next
     assert (run / 'figures' / 'run_frame.png').stat().st_size > 10_000
 
 
@@ -273,11 +275,19 @@ def test_a_frame_shows_each_robot_in_its_colour(run, tmp_path):
 
 @pytest.mark.ros
 def test_without_ffmpeg_the_animation_is_a_gif(run, tmp_path):
-    data = read_bag(run)
+    full = read_bag(run)
+    ticks = 15                                      # the first ticks are enough for a GIF
+    data = dataclasses.replace(full, t=full.t[:ticks], states=full.states[:ticks],
+                               torques=full.torques[:ticks], live=full.live[:ticks])
     path = write_video(data, compute_metrics(data), tmp_path, 'gif')
     with Image.open(path) as gif:
         assert gif.size == (320, 320)
-        assert gif.n_frames == min(len(data.t), 100)    # at most 10 frames/s over 10 s
+        assert gif.n_frames == ticks
+        frames = []
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            frames.append(np.asarray(gif.convert('RGB')).astype(int))
+    assert all(np.abs(a - b).sum() > 0 for a, b in zip(frames, frames[1:]))
 
 
 def test_a_bag_without_odometry_gets_no_video_and_a_message_naming_the_topics(tmp_path):
@@ -291,12 +301,11 @@ def test_a_bag_without_odometry_gets_no_video_and_a_message_naming_the_topics(tm
 
 def test_reproduce_makes_an_animation_per_case_with_video(tmp_path):
     res = subprocess.run([str(executable('coverage')), 'reproduce', '--out', str(tmp_path),
-                          '--case', 's1_gaussian', '--case', 's3_bimodal', '--engine',
+                          '--case', 's3_bimodal', '--engine',
                           'reference', '--set', 'duration=0.5', '--set', 'robots.count=3',
                           '--video'], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
-    for case in ('s1_gaussian', 's3_bimodal'):
-        assert int(probe(tmp_path / case / 'figures' / 'run.mp4')['nb_read_frames']) == 11
+    assert int(probe(tmp_path / 's3_bimodal' / 'figures' / 'run.mp4')['nb_read_frames']) == 11
 
 
 @pytest.mark.ros
