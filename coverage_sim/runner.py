@@ -268,7 +268,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             run.start('visualizer', 'visualizer', VISUALIZER_MODULE,
                       ['--params-file', str(paths['agents'])])
         if live is not None:
-            run.start('live_view', 'visualizer', LIVE_MODULE, [
+            run.start('live_view', 'live', LIVE_MODULE, [
                 '-p', f'robot_count:={n}', '-p', f'host:={live[0]}', '-p', f'port:={live[1]}',
                 '-p', 'use_sim_time:=true'])
         simulator = run.start('simulator', 'simulator', SIMULATOR_MODULE,
@@ -308,7 +308,8 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                     print(f'\n[coverage] agent {c.name} exited with code '
                           f'{c.process.returncode}; the swarm goes on without it '
                           f'(see logs/{c.name}.log)', file=sys.stderr)
-                if c.role == 'visualizer' and not c.reported and c.process.poll() is not None:
+                if c.role in ('visualizer', 'live') and not c.reported and \
+                        c.process.poll() is not None:
                     c.reported = True
                     print(f'\n[coverage] {c.name} exited with code {c.process.returncode}; '
                           f'the run goes on without it (see logs/{c.name}.log)',
@@ -335,7 +336,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                 role['peak_mb'].append(usage[1])
                 role['robots'] += len(c.robots)
         agents = [c for c in run.children if c.role == 'agent']
-        others = [c for c in run.children if c.role in ('simulator', 'visualizer')]
+        others = [c for c in run.children if c.role in ('simulator', 'visualizer', 'live')]
         run.stop(agents + others)
         run.stop([c for c in run.children if c.role == 'recorder'])
         signal.signal(signal.SIGTERM, previous_term)

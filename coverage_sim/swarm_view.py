@@ -22,7 +22,7 @@ Point = tuple[float, float]
 Colour = tuple[float, float, float]
 
 #: Points of a drawn circle (closed: the first point is repeated at the end).
-CIRCLE_POINTS = 48
+CIRCLE_POINTS = 24
 _GOLDEN = 0.618033988749895
 
 
