@@ -30,7 +30,7 @@ from coverage_agents.ros_common import (
     run_node,
 )
 from coverage_agents.ros_math import from_stamp
-from coverage_sim.markers import swarm_markers
+from coverage_sim.markers import MarkerCache, swarm_markers
 from coverage_sim.swarm_view import SwarmView
 
 #: The agents' parameters the drawing needs (the same names and meanings as theirs).
@@ -69,6 +69,7 @@ class Visualizer(Node):
                               stale_after=stale, team_size=team)
         self.last_warning = -math.inf
         self.published = 0
+        self.cache: MarkerCache = {}
         self.pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, RELIABLE)
         self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS)
         self.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE)
@@ -108,7 +109,8 @@ class Visualizer(Node):
         self.pub.publish(swarm_markers(
             robots, left, frame_id=cfg.frame_id, stamp=now, domain=cfg.domain,
             density=cfg.density, avoidance=cfg.avoidance,
-            repulsion_radius=cfg.repulsion_radius, detection_radius=cfg.detection_radius))
+            repulsion_radius=cfg.repulsion_radius, detection_radius=cfg.detection_radius,
+            cache=self.cache))
         self.published += 1
 
     def destroy_node(self) -> None:

@@ -97,8 +97,9 @@ def test_markers_of_a_robot_have_fixed_ids_and_a_leaver_gets_deletes():
     assert by_ns[('density', Marker.ADD)] == {0, 1, 2, 100, 101, 102}
     rings = {m.id: m for m in array.markers if m.ns == 'robot_0' and m.id in (5, 6)}
     centre = np.array([0.5, 0.5])
-    for mid, r in ((5, 0.3), (6, 0.2)):
-        pts = np.array([(p.x, p.y) for p in rings[mid].points])
+    for mid, r in ((5, 0.3), (6, 0.2)):        # points relative to the marker's pose
+        at = rings[mid].pose.position
+        pts = np.array([(p.x + at.x, p.y + at.y) for p in rings[mid].points])
         assert np.allclose(np.hypot(*(pts - centre).T), r)
     off = swarm_markers(robots, [], frame_id='world', stamp=1.0, domain=DOMAIN,
                         density=DENSITY, avoidance=False, repulsion_radius=0.2,
@@ -141,3 +142,20 @@ def test_without_ffmpeg_auto_is_a_gif_and_mp4_is_refused_with_the_reason(monkeyp
         video_format('mp4')
     with pytest.raises(ValueError, match='auto, mp4 or gif'):
         video_format('avi')
+
+
+def test_reused_marker_objects_give_the_arrays_fresh_ones_give():
+    cache = {}
+    v = view()
+    for t in (1.0, 1.1, 1.2, 2.0):
+        good_state(v, 0, t=t, x=0.4 + t / 10)
+        if t < 1.5:
+            good_state(v, 1, t=t)
+        v.add_status(0, 'world', CELL, (0.5, t / 4), t)
+        robots, left = v.frame(t)
+        kwargs = dict(frame_id='world', stamp=t, domain=DOMAIN, density=DENSITY,
+                      avoidance=True, repulsion_radius=0.2, detection_radius=0.3)
+        fresh = swarm_markers(robots, left, **kwargs)
+        reused = swarm_markers(robots, left, cache=cache, **kwargs)
+        assert reused == fresh, t
+    assert left == [1]                                 # the last array deleted robot 1
