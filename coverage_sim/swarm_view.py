@@ -114,7 +114,9 @@ class SwarmView:
     values a robot can have (:func:`coverage_agents.validation.state_problem` with the
     agents' ``bounds``; every cell vertex and the centroid within the bounds' box). Anything
     else is counted in ``rejected`` with its reason in ``last_rejection`` and draws nothing.
-    A robot whose newest state is older than ``stale_after`` [s] at :meth:`frame` has left.
+    A robot has left when its newest state is ``stale_after`` [s] older than the newest
+    state of any robot: the swarm's own time, so a viewer that lags behind the clock
+    (its queue of states backing up on a loaded machine) does not take everyone for gone.
     """
 
     frame_id: str
@@ -123,6 +125,7 @@ class SwarmView:
     team_size: int = 0
     rejected: int = 0
     last_rejection: str = ''
+    newest: float = -math.inf
     states: dict[int, StateView] = field(default_factory=dict)
     cells: dict[int, CellView] = field(default_factory=dict)
 
@@ -153,6 +156,7 @@ class SwarmView:
         if known is not None and stamp < known.stamp:
             return self._reject(f'robot {robot_id}: a state older than the one known')
         self.states[robot_id] = StateView(x, y, theta, radius, stamp)
+        self.newest = max(self.newest, stamp)
         return True
 
     def add_status(self, robot_id: int, frame_id: str, polygon: Sequence[Point],
@@ -174,13 +178,14 @@ class SwarmView:
                                         (float(centroid[0]), float(centroid[1])), stamp)
         return True
 
-    def frame(self, now: float) -> tuple[list[RobotFrame], list[int]]:
+    def frame(self) -> tuple[list[RobotFrame], list[int]]:
         """(the robots to draw, sorted by id; the ids that have left since the last call).
 
         A robot that has left is forgotten, so it is reported once; it is drawn again when
         a fresh state of it arrives.
         """
-        left = sorted(i for i, s in self.states.items() if now - s.stamp > self.stale_after)
+        left = sorted(i for i, s in self.states.items()
+                      if self.newest - s.stamp > self.stale_after)
         for i in left:
             del self.states[i]
             self.cells.pop(i, None)

@@ -101,10 +101,11 @@ class Visualizer(Node):
     def on_timer(self) -> None:
         """Publish the markers of every robot, and DELETEs for those that left."""
         now = self.get_clock().now().nanoseconds * 1e-9
-        robots, left = self.view.frame(now)
+        robots, left = self.view.frame()
         for robot_id in left:
-            self.get_logger().info(f'robot {robot_id} left (no state for '
-                                   f'{self.view.stale_after} s); its markers are deleted')
+            self.get_logger().info(f'robot {robot_id} left (its newest state is more than '
+                                   f"{self.view.stale_after} s older than the swarm's); its "
+                                   f'markers are deleted')
         cfg = self.config
         self.pub.publish(swarm_markers(
             robots, left, frame_id=cfg.frame_id, stamp=now, domain=cfg.domain,

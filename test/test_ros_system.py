@@ -70,7 +70,7 @@ def test_scenario_1_run_converges_and_the_bag_holds_every_topic(lockstep_runs):
                 'min_pair_distance_m', 'collisions', 'boundary_exits', 'dropped_robots'):
         assert key in summary
     assert {p.name for p in (out / 'logs').iterdir()} == \
-        {'recorder.log', 'simulator.log'} | {f'robot_{i}.log' for i in range(5)}
+        {'recorder.log', 'simulator.log', 'visualizer.log'} | {f'robot_{i}.log' for i in range(5)}
 
 
 def test_scenario_3_run_has_no_collision(tmp_path):

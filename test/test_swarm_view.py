@@ -42,7 +42,7 @@ def test_a_state_an_agent_would_refuse_draws_nothing_and_is_counted(bad):
     v = view()
     assert not good_state(v, **bad)
     assert v.rejected == 1 and v.last_rejection
-    assert v.frame(1.0) == ([], [])
+    assert v.frame() == ([], [])
 
 
 def test_a_bad_cell_is_refused_and_the_robot_is_drawn_without_it():
@@ -53,17 +53,17 @@ def test_a_bad_cell_is_refused_and_the_robot_is_drawn_without_it():
     assert not v.add_status(0, 'odom', CELL, (0.5, 0.5), 1.0)
     assert not v.add_status(0, 'world', CELL, (500.0, 0.5), 1.0)
     assert v.rejected == 3
-    robots, _ = v.frame(1.0)
+    robots, _ = v.frame()
     assert robots[0].cell is None
     assert v.add_status(0, 'world', CELL, (0.5, 0.5), 1.0)
-    assert v.frame(1.0)[0][0].cell.polygon == tuple(CELL)
+    assert v.frame()[0][0].cell.polygon == tuple(CELL)
 
 
 def test_an_older_state_does_not_replace_a_newer_one():
     v = view()
     assert good_state(v, t=2.0, x=1.0)
     assert not good_state(v, t=1.0, x=0.2)
-    assert v.frame(2.0)[0][0].state.x == 1.0
+    assert v.frame()[0][0].state.x == 1.0
 
 
 def test_a_silent_robot_leaves_once_and_comes_back_with_a_fresh_state():
@@ -71,11 +71,11 @@ def test_a_silent_robot_leaves_once_and_comes_back_with_a_fresh_state():
     good_state(v, 0, t=1.0)
     good_state(v, 1, t=1.0)
     good_state(v, 0, t=1.6)
-    robots, left = v.frame(1.6)
+    robots, left = v.frame()
     assert [r.robot_id for r in robots] == [0] and left == [1]
-    assert v.frame(1.7) == (v.frame(1.7)[0], [])          # reported once
+    assert v.frame()[1] == []                             # reported once
     good_state(v, 1, t=1.7)
-    assert [r.robot_id for r in v.frame(1.7)[0]] == [0, 1]
+    assert [r.robot_id for r in v.frame()[0]] == [0, 1]
 
 
 def test_markers_of_a_robot_have_fixed_ids_and_a_leaver_gets_deletes():
@@ -83,7 +83,7 @@ def test_markers_of_a_robot_have_fixed_ids_and_a_leaver_gets_deletes():
     good_state(v, 0)
     good_state(v, 1)
     v.add_status(0, 'world', CELL, (0.5, 0.5), 1.0)
-    robots, _ = v.frame(1.0)
+    robots, _ = v.frame()
     array = swarm_markers(robots, [2], frame_id='world', stamp=1.0, domain=DOMAIN,
                           density=DENSITY, avoidance=True, repulsion_radius=0.2,
                           detection_radius=0.3)
@@ -152,7 +152,7 @@ def test_reused_marker_objects_give_the_arrays_fresh_ones_give():
         if t < 1.5:
             good_state(v, 1, t=t)
         v.add_status(0, 'world', CELL, (0.5, t / 4), t)
-        robots, left = v.frame(t)
+        robots, left = v.frame()
         kwargs = dict(frame_id='world', stamp=t, domain=DOMAIN, density=DENSITY,
                       avoidance=True, repulsion_radius=0.2, detection_radius=0.3)
         fresh = swarm_markers(robots, left, **kwargs)

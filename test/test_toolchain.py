@@ -124,7 +124,8 @@ def test_package_xml_parses_and_lists_every_runtime_dependency():
     deps = {d.name for d in pkg.exec_depends}
     rosdep = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'shapely': 'python3-shapely',
               'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib',
-              'rosbags': 'python3-rosbags-pip', 'ament_index_python': 'ament_index_python'}
+              'rosbags': 'python3-rosbags-pip', 'ament_index_python': 'ament_index_python',
+              'PIL': 'python3-pil', 'foxglove': 'python3-foxglove-sdk-pip'}
     stdlib = set(sys.stdlib_module_names) | {'__future__'}
     local = {'coverage_agents', 'coverage_sim'}
     used = _imports(ROOT / 'coverage_agents') | _imports(ROOT / 'coverage_sim')

@@ -100,7 +100,7 @@ def live_run(tmp_path_factory):
     port = free_port()
     proc = subprocess.Popen([str(executable('coverage')), 'run', str(S3), '--out', str(out),
                              '--no-progress', '--seed', '2', '--set', f'robots.count={N}',
-                             '--duration', '5', '--fault', 'kill:robot_1@1', '--live',
+                             '--duration', '6', '--fault', 'kill:robot_1@0.5', '--live',
                              '--live-port', str(port)],
                             env=ros_env(private_domain()), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, cwd=ROOT)
@@ -129,11 +129,13 @@ def test_the_live_view_serves_markers_and_odometry_to_a_websocket_client(live_ru
         channel = channels[topic]
         assert (channel['encoding'], channel['schemaEncoding']) == ('cdr', 'ros2msg')
         assert len(received[topic]) >= 5, {t: len(m) for t, m in received.items()}
-        msg = store.deserialize_cdr(received[topic][-1], channel['schemaName'])
-        if topic == '/coverage/markers':
-            assert {m.ns for m in msg.markers} >= {'robot_0', 'domain', 'density'}
+        msgs = [store.deserialize_cdr(data, channel['schemaName']) for data in received[topic]]
+        if topic == '/coverage/markers':       # the first arrays may precede the first states
+            assert any({m.ns for m in msg.markers} >= {'robot_0', 'domain', 'density'}
+                       for msg in msgs)
         else:
-            assert msg.header.frame_id == 'world' and math.isfinite(msg.pose.pose.position.x)
+            assert all(msg.header.frame_id == 'world' and
+                       math.isfinite(msg.pose.pose.position.x) for msg in msgs)
 
 
 @pytest.fixture(scope='module')
@@ -157,15 +159,20 @@ def recorded(run):
 def test_every_robot_has_a_disk_its_cell_from_status_and_its_centroid(run, recorded):
     arrays, statuses, _ = recorded
     radius = load_scenario(run / 'scenario.yaml').radius
-    assert len(arrays) >= 30          # 10 Hz over 5 s of sim time
+    assert len(arrays) >= 40          # 10 Hz over 6 s of sim time
     checked = defaultdict(int)
+    seen = set()
     for markers in arrays:
         keys = [(m.ns, m.id) for m in markers]
         assert len(keys) == len(set(keys))                 # one marker per ns/id per array
         assert all(m.header.frame_id == 'world' for m in markers)
         by_key = {(m.ns, m.id): m for m in markers if m.action == MARKER['ADD']}
-        for i in (0, 2):                                   # alive the whole run
-            disk = by_key[(f'robot_{i}', 0)]
+        for i in (0, 2):                # alive the whole run: drawn from their first state on
+            disk = by_key.get((f'robot_{i}', 0))
+            if disk is None:
+                assert i not in seen, f'robot_{i} vanished from the markers'
+                continue
+            seen.add(i)
             assert disk.type == MARKER['CYLINDER']
             assert disk.scale.x == pytest.approx(2 * radius)
             cell = by_key.get((f'robot_{i}', 2))
@@ -235,7 +242,7 @@ def probe(path):
 def test_the_video_has_a_frame_per_tick_and_it_moves(run, video):
     ticks = json.loads((run / 'summary.json').read_text())['ticks']
     info = probe(video)
-    # A 5 s run is shorter than the 10 s minimum of a video: every tick is a frame.
+    # A 6 s run is shorter than the 10 s minimum of a video: every tick is a frame.
     assert int(info['nb_read_frames']) == ticks
     assert (info['width'], info['height']) == (640, 640)
     raw = subprocess.run(['ffmpeg', '-v', 'error', '-i', str(video), '-f', 'rawvideo',
@@ -251,7 +258,9 @@ def test_the_video_has_a_frame_per_tick_and_it_moves(run, video):
 def test_a_frame_shows_each_robot_in_its_colour(run, tmp_path):
     data = read_bag(run)
     metrics = compute_metrics(data)
-    row = len(data.t) // 2
+    dropped = np.nonzero(~data.live[:, 1])[0]
+    assert len(dropped) > 0                                          # robot_1 was dropped
+    row = int(dropped[len(dropped) // 2])                            # a tick without it
     path = save_frame(data, metrics, row, tmp_path / 'frame.png')
     pixels = np.asarray(Image.open(path).convert('RGB')).astype(int)
     assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 50        # not blank
@@ -270,7 +279,6 @@ def test_a_frame_shows_each_robot_in_its_colour(run, tmp_path):
             assert np.abs(seen / 255 - want).max() < 0.2, (i, seen, want, data.live[row])
     finally:
         renderer.close()
-    assert not data.live[row, 1]                                     # grey: it was dropped
 
 
 @pytest.mark.ros
