@@ -35,7 +35,8 @@ def _parser() -> argparse.ArgumentParser:
                                                               '127.0.0.1)')
     run.add_argument('--live-port', type=int, default=8765, help='port of --live (default 8765)')
     run.add_argument('--fault', action='append', default=[], metavar='ACTION:TARGET@T',
-                     help='inject a fault at sim time T: kill (SIGKILL), term (SIGTERM) or '
+                     help='inject a fault at sim time T: kill (SIGKILL), term (SIGTERM), '
+                          'stop (SIGSTOP), cont (SIGCONT) or '
                           'restart robot_<i>, simulator or recorder, e.g. kill:robot_2@3')
     ana = sub.add_parser('analyze', help='metrics of a recorded run (a run dir or a bag)')
     ana.add_argument('path')

@@ -26,9 +26,14 @@ CONTAINER_MODULE = 'coverage_agents.agent_container'
 #: With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, rmw_fastrtps (Jazzy) sets Fast DDS'
 #: maxInitialPeersRange to 32: about 32 processes on one host discover each other, no more.
 LOCALHOST_PARTICIPANTS = 32
+#: config/fastdds/localhost_many.xml: localhost discovery of up to this many processes.
+MANY_PARTICIPANTS = 100
+MANY_PROFILE = Path(__file__).resolve().parents[1] / 'config' / 'fastdds' / 'localhost_many.xml'
 #: Wall seconds the recorder gets to close its bag after SIGINT before it is killed: closing
 #: writes the MCAP index and metadata.yaml, a second or two even on a loaded machine.
 RECORDER_CLOSE_TIMEOUT = 120.0
+#: Sim seconds after which a run counts as started up (CPU per tick is measured after it).
+WARMUP_S = 1.0
 #: Wall seconds to wait after the last tick for every live agent's answer to it.
 FINAL_ANSWER_TIMEOUT = 10.0
 SIMULATOR_MODULE = 'coverage_sim.simulator_node'
@@ -56,8 +61,13 @@ def ros_params_file(path: Path, params: dict[str, Any]) -> None:
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}, sort_keys=True))
 
 
-def run_environment(domain_id: int | None = None) -> dict[str, str]:
-    """The environment of the run's processes: a private domain, localhost discovery."""
+def run_environment(domain_id: int | None = None, participants: int = 0) -> dict[str, str]:
+    """The environment of the run's processes: a private domain, localhost discovery.
+
+    More than LOCALHOST_PARTICIPANTS processes (``participants``) on localhost discovery get
+    the Fast DDS profile config/fastdds/localhost_many.xml instead, which finds up to
+    MANY_PARTICIPANTS on this host; beyond, ValueError says which --robots-per-process fits.
+    """
     env = dict(os.environ)
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(domain_id)
@@ -66,6 +76,16 @@ def run_environment(domain_id: int | None = None) -> dict[str, str]:
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
     env['PYTHONUNBUFFERED'] = '1'
+    if env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and \
+            participants > LOCALHOST_PARTICIPANTS:
+        if participants > MANY_PARTICIPANTS:
+            raise ValueError(
+                f'{participants} ROS processes, but localhost discovery finds at most '
+                f'{MANY_PARTICIPANTS} on one host: use --robots-per-process '
+                f'{-(-(participants - 3) // (MANY_PARTICIPANTS - 3))} or more')
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'   # rmw keeps the profile's
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(MANY_PROFILE)
+        env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(MANY_PROFILE)
     return env
 
 
@@ -108,6 +128,7 @@ class Run:
         """
         for c in children:
             if c.process.poll() is None:
+                c.process.send_signal(signal.SIGCONT)   # a stopped process cannot exit
                 c.process.send_signal(signal.SIGINT)
         deadline = time.monotonic() + timeout
         killed = []
@@ -175,9 +196,14 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0
     return paths
 
 
+FAULT_SIGNALS = {'kill': signal.SIGKILL, 'term': signal.SIGTERM, 'stop': signal.SIGSTOP,
+                 'cont': signal.SIGCONT}
+
+
 @dataclass(frozen=True)
 class Fault:
-    """A fault to inject: ``kill`` (SIGKILL), ``term`` (SIGTERM) or ``restart`` a process
+    """A fault to inject: ``kill`` (SIGKILL), ``term`` (SIGTERM), ``stop`` (SIGSTOP: the
+    process freezes, as a starved computer does), ``cont`` (SIGCONT) or ``restart`` a process
     (``robot_<i>``, ``simulator`` or ``recorder``; restart: agents only) at sim time ``t``.
     """
 
@@ -194,8 +220,9 @@ class Fault:
             t = float(when)
         except ValueError:
             raise ValueError(f'--fault {text!r} must look like kill:robot_2@3.0') from None
-        if action not in ('kill', 'term', 'restart'):
-            raise ValueError(f'--fault {text!r}: action must be kill, term or restart')
+        if action not in FAULT_SIGNALS and action != 'restart':
+            raise ValueError(f'--fault {text!r}: action must be kill, term, stop, cont or '
+                             f'restart')
         agents = {f'robot_{i}' for i in range(n)}
         if target not in agents | {'simulator', 'recorder'}:
             raise ValueError(f'--fault {text!r}: target must be robot_0..robot_{n - 1}, '
@@ -223,19 +250,11 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     from coverage_sim.analysis import analyze
 
     agent_processes = -(-scenario.n_robots // robots_per_process)
-    env_check = run_environment(domain_id)
     # simulator, recorder, the runner's own node, the visualizer and the live view
-    others = 3 + int(markers) + int(live is not None)
-    participants = agent_processes + others
-    if env_check.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST' and \
-            participants > LOCALHOST_PARTICIPANTS:
-        raise ValueError(
-            f'{participants} ROS processes, but localhost discovery (rmw_fastrtps) finds at '
-            f'most {LOCALHOST_PARTICIPANTS} on one host: use --robots-per-process '
-            f'{-(-scenario.n_robots // (LOCALHOST_PARTICIPANTS - others))} or more')
+    participants = agent_processes + 3 + int(markers) + int(live is not None)
+    env = run_environment(domain_id, participants)   # ValueError before anything is written
     paths = prepare(scenario, out, mode, agent_processes)
     previous_term = signal.signal(signal.SIGTERM, _terminate)
-    env = run_environment(domain_id)
     run = Run(scenario, out, env)
     n = scenario.n_robots
     pending = sorted(faults or [], key=lambda f: f.t)
@@ -266,6 +285,11 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
 
     watcher = None
     usage_by_role: dict[str, dict[str, Any]] = {}
+    # Steady state: CPU of every process when the sim passes warm_t (start-up is over), so
+    # that summary.json can give CPU per tick without start-up.
+    warm_t = min(WARMUP_S, 0.25 * scenario.duration)
+    warm: dict[int, float] | None = None
+    warm_sim: tuple[int, float] = (0, 0.0)
     try:
         # The runner's own node first, so it has discovered the graph by the first tick.
         watcher = ProgressWatcher(env, scenario, show=progress)
@@ -286,6 +310,10 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         while True:
             watcher.poll(0.2)
             sim_t = float(watcher.sim.get('t', -1.0))
+            if warm is None and sim_t >= warm_t:
+                warm = {c.process.pid: u[0] for c in run.children
+                        if (u := process_usage(c.process.pid)) is not None}
+                warm_sim = (int(watcher.sim['tick']), float(watcher.sim.get('cpu_s', 0.0)))
             while pending and sim_t >= pending[0].t:
                 fault = pending.pop(0)
                 group = host_of(fault.target)
@@ -302,8 +330,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                         start_agents(group)
                         restarted.extend(group)
                 for c in live if fault.action != 'restart' else []:
-                    c.process.send_signal(signal.SIGKILL if fault.action == 'kill'
-                                          else signal.SIGTERM)
+                    c.process.send_signal(FAULT_SIGNALS[fault.action])
             sim_rc = simulator.process.poll()
             if recorder.process.poll() is not None:
                 print(f'\n[coverage] ERROR: the recorder exited with code '
@@ -348,8 +375,10 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             usage = process_usage(c.process.pid) if c.process.poll() is None else None
             if usage is not None:
                 role = usage_by_role.setdefault(c.role, {'cpu_s': 0.0, 'peak_mb': [],
-                                                         'robots': 0})
+                                                         'robots': 0, 'cpu_s_steady': 0.0})
                 role['cpu_s'] += usage[0]
+                if warm is not None and c.process.pid in warm:
+                    role['cpu_s_steady'] += usage[0] - warm[c.process.pid]
                 role['peak_mb'].append(usage[1])
                 role['robots'] += len(c.robots)
         agents = [c for c in run.children if c.role == 'agent']
@@ -368,7 +397,9 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     sim_wall = float(watcher.sim.get('wall_s', 0.0)) if watcher is not None else 0.0
     if watcher is not None and 'cpu_s' in watcher.sim:   # it reports its own, it has exited
         usage_by_role['simulator'] = {'cpu_s': float(watcher.sim['cpu_s']),
-                                      'peak_mb': [float(watcher.sim['peak_mb'])], 'robots': 0}
+                                      'peak_mb': [float(watcher.sim['peak_mb'])], 'robots': 0,
+                                      'cpu_s_steady': float(watcher.sim['cpu_s']) - warm_sim[1]}
+    steady_ticks = int(watcher.sim.get('tick', 0)) - warm_sim[0] if watcher and warm else 0
     try:
         result = analyze(out / 'bag', out)
     except Exception as exc:  # noqa: BLE001 - report, keep the exit code meaningful
@@ -383,8 +414,10 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                    'bag_closed': bag_closed,
                    'recorder_exit_code': recorders[0].process.returncode if recorders else None,
                    'robots_per_process': robots_per_process,
-                   # CPU seconds and peak RSS [MB] per role, of the processes alive at the end.
-                   'processes': {role: {'cpu_s': u['cpu_s'],
+                   # CPU seconds and peak RSS [MB] per role, of the processes alive at the end;
+                   # cpu_s_steady: over the last steady_ticks ticks (start-up excluded).
+                   'steady_ticks': steady_ticks,
+                   'processes': {role: {'cpu_s': u['cpu_s'], 'cpu_s_steady': u['cpu_s_steady'],
                                         'peak_mb_max': max(u['peak_mb']),
                                         'peak_mb_mean': sum(u['peak_mb']) / len(u['peak_mb']),
                                         'count': len(u['peak_mb']), 'robots': u['robots']}
@@ -410,8 +443,10 @@ class ProgressWatcher:
     """
 
     def __init__(self, env: dict[str, str], scenario: Scenario, show: bool = True) -> None:
-        os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                    'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+            if key in env:
+                os.environ[key] = env[key]
         import rclpy
         from coverage_msgs.msg import CoverageStatus
         from rclpy.context import Context
