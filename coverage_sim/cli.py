@@ -26,6 +26,14 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument('--no-progress', action='store_true', help='no progress line')
     run.add_argument('--robots-per-process', type=int, default=1, metavar='K',
                      help='container mode: K agent nodes per process (default 1)')
+    run.add_argument('--no-markers', action='store_true',
+                     help='do not start the visualization node (markers on /coverage/markers)')
+    run.add_argument('--live', action='store_true',
+                     help='serve the markers and odometry to the Foxglove app over WebSocket '
+                          '(open ws://HOST:PORT in Foxglove)')
+    run.add_argument('--live-host', default='127.0.0.1', help='address of --live (default '
+                                                              '127.0.0.1)')
+    run.add_argument('--live-port', type=int, default=8765, help='port of --live (default 8765)')
     run.add_argument('--fault', action='append', default=[], metavar='ACTION:TARGET@T',
                      help='inject a fault at sim time T: kill (SIGKILL), term (SIGTERM), '
                           'stop (SIGSTOP), cont (SIGCONT) or '
@@ -35,6 +43,11 @@ def _parser() -> argparse.ArgumentParser:
     ana.add_argument('--out', help='where to write summary.json, metrics.csv and figures/ '
                                    '(default: the run directory)')
     ana.add_argument('--no-figures', action='store_true', help='skip the figures')
+    ana.add_argument('--video', action='store_true',
+                     help='also write an animation of the run: figures/run.mp4 (ffmpeg) or '
+                          'figures/run.gif, 10-20 s long')
+    ana.add_argument('--video-format', choices=['auto', 'mp4', 'gif'], default='auto',
+                     help='auto: mp4 when ffmpeg is installed, else gif')
     rep = sub.add_parser('reproduce', help="the paper's six cases: figures, table, claims")
     rep.add_argument('--out', required=True, help='report directory')
     rep.add_argument('--seeds', type=int, default=1, help='seeds 1..K per case')
@@ -50,6 +63,8 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument('--reuse', action='store_true',
                      help='analyse earlier runs of the same scenarios in --out again instead '
                           'of running them (engine ros)')
+    rep.add_argument('--video', action='store_true',
+                     help='also an animation of seed 1 of each case (<case>/figures/run.mp4)')
     sub.add_parser('bench', help='benchmarks: agent step, accuracy, swarm, transport, system '
                                  '(coverage bench --help)', add_help=False)
     sim = sub.add_parser('simulate', help='the reference simulation, one process, no ROS')
@@ -87,13 +102,18 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             print(f'coverage: {exc}', file=sys.stderr)
             return 2
+        if not 0 < args.live_port < 65536:
+            print('coverage: --live-port must be in 1..65535', file=sys.stderr)
+            return 2
         if args.robots_per_process < 1:
             print('coverage: --robots-per-process must be >= 1', file=sys.stderr)
             return 2
         try:
             return execute(scenario, out, scenario.mode, progress=not args.no_progress,
                            domain_id=args.domain_id, faults=faults,
-                           robots_per_process=args.robots_per_process)
+                           robots_per_process=args.robots_per_process,
+                           markers=not args.no_markers,
+                           live=(args.live_host, args.live_port) if args.live else None)
         except ValueError as exc:   # raised before any process starts or anything is written
             print(f'coverage: {exc}', file=sys.stderr)
             return 2
@@ -102,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(args.path)
         out = Path(args.out) if args.out else (path if (path / 'bag').is_dir() else path.parent)
         try:
-            result = analyze(path, out, figures=not args.no_figures, progress=True)
+            result = analyze(path, out, figures=not args.no_figures, progress=True,
+                             video=args.video_format if args.video else None)
         except (BagError, ScenarioError, FileNotFoundError) as exc:
             print(f'coverage: {exc}', file=sys.stderr)
             return 2
@@ -122,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         reproduce(Path(args.out), args.seeds, args.engine, args.set,
                   tuple(args.case or CASES), readme=Path(args.readme) if args.readme else None,
-                  reuse=args.reuse)
+                  reuse=args.reuse, video=args.video)
         return 0
     if args.command == 'simulate':
         from coverage_sim.reference import simulate

@@ -38,6 +38,8 @@ WARMUP_S = 1.0
 FINAL_ANSWER_TIMEOUT = 10.0
 SIMULATOR_MODULE = 'coverage_sim.simulator_node'
 RECORDER_MODULE = 'coverage_sim.recorder_node'
+VISUALIZER_MODULE = 'coverage_sim.visualizer_node'
+LIVE_MODULE = 'coverage_sim.live_node'
 
 
 def _die_with_parent() -> None:
@@ -234,18 +236,22 @@ class Fault:
 
 def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             domain_id: int | None = None, faults: list[Fault] | None = None,
-            robots_per_process: int = 1) -> int:
+            robots_per_process: int = 1, markers: bool = True,
+            live: tuple[str, int] | None = None) -> int:
     """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C).
 
     ``faults`` are injected when the simulator's clock passes their time (see :class:`Fault`);
     a fault on robot_<i> acts on the process hosting it (in container mode, with its
     co-hosted robots). ``robots_per_process`` K > 1 hosts K agent nodes per process
-    (agent_container).
+    (agent_container). ``markers`` starts the visualization node (markers on
+    /coverage/markers, recorded); the simulator does not wait for it. ``live`` (host, port)
+    serves the markers and the odometry to the Foxglove app over WebSocket.
     """
     from coverage_sim.analysis import analyze
 
     agent_processes = -(-scenario.n_robots // robots_per_process)
-    participants = agent_processes + 3      # simulator, recorder, the runner's own node
+    # simulator, recorder, the runner's own node, the visualizer and the live view
+    participants = agent_processes + 3 + int(markers) + int(live is not None)
     env = run_environment(domain_id, participants)   # ValueError before anything is written
     paths = prepare(scenario, out, mode, agent_processes)
     previous_term = signal.signal(signal.SIGTERM, _terminate)
@@ -292,6 +298,13 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             '-p', f'scenario_file:={out / "scenario.yaml"}', '-p', 'use_sim_time:=true'])
         for group in groups:
             start_agents(group)
+        if markers:
+            run.start('visualizer', 'visualizer', VISUALIZER_MODULE,
+                      ['--params-file', str(paths['agents'])])
+        if live is not None:
+            run.start('live_view', 'live', LIVE_MODULE, [
+                '-p', f'robot_count:={n}', '-p', f'host:={live[0]}', '-p', f'port:={live[1]}',
+                '-p', 'use_sim_time:=true'])
         simulator = run.start('simulator', 'simulator', SIMULATOR_MODULE,
                               ['--params-file', str(paths['simulator'])])
         while True:
@@ -332,6 +345,12 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                     print(f'\n[coverage] agent {c.name} exited with code '
                           f'{c.process.returncode}; the swarm goes on without it '
                           f'(see logs/{c.name}.log)', file=sys.stderr)
+                if c.role in ('visualizer', 'live') and not c.reported and \
+                        c.process.poll() is not None:
+                    c.reported = True
+                    print(f'\n[coverage] {c.name} exited with code {c.process.returncode}; '
+                          f'the run goes on without it (see logs/{c.name}.log)',
+                          file=sys.stderr)
             if sim_rc is not None:
                 if sim_rc != 0:
                     print(f'\n[coverage] ERROR: the simulator exited with code {sim_rc}; see '
@@ -363,7 +382,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                 role['peak_mb'].append(usage[1])
                 role['robots'] += len(c.robots)
         agents = [c for c in run.children if c.role == 'agent']
-        others = [c for c in run.children if c.role == 'simulator']
+        others = [c for c in run.children if c.role in ('simulator', 'visualizer', 'live')]
         run.stop(agents + others)
         recorders = [c for c in run.children if c.role == 'recorder']
         killed = run.stop(recorders, RECORDER_CLOSE_TIMEOUT)
