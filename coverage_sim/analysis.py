@@ -87,6 +87,8 @@ def bag_messages(path: Path, topics: set[str] | None = None
 
     def gen() -> Iterator[tuple[str, str, bytes]]:
         try:
+            if not conns:   # rosbags reads every connection when given none
+                return
             for conn, _, raw in reader.messages(connections=conns):
                 yield conn.topic, conn.msgtype, raw
         except Exception as err:  # noqa: BLE001 - a damaged file behind a valid index
@@ -96,10 +98,12 @@ def bag_messages(path: Path, topics: set[str] | None = None
     return gen(), counts, []
 
 
-def read_bag(path: str | Path) -> RunData:
+def read_bag(path: str | Path, scenario_file: str | Path | None = None) -> RunData:
     """Read a rosbag2 directory written by the recorder (or with the same topics), or a run
     directory holding one in bag/. Ticks where some robot's odometry is missing (the end of a
-    truncated bag) are left out.
+    truncated bag) are left out. The scenario is the bag's own (/coverage/scenario), or
+    ``scenario_file`` for a bag recorded without one (given for a bag that has one, it is
+    used and a warning says when they differ).
     """
     path = Path(path)
     if (path / 'bag').is_dir():
@@ -111,10 +115,17 @@ def read_bag(path: str | Path) -> RunData:
     scenario_text = None
     for _, msgtype, raw in scenario_msgs:
         scenario_text = store.deserialize_cdr(raw, msgtype).data
-    if scenario_text is None:
+    if scenario_file is not None:
+        given = yaml.safe_load(Path(scenario_file).read_text())
+        if scenario_text is not None and yaml.safe_load(scenario_text) != given:
+            warnings.append(f'{path}: the bag recorded another scenario than {scenario_file}; '
+                            f'using {scenario_file}')
+        scenario = load_scenario(given)
+    elif scenario_text is None:
         raise BagError(f'{path}: no {SCENARIO_TOPIC} message; the bag does not say which '
-                       f'scenario it recorded')
-    scenario = load_scenario(yaml.safe_load(scenario_text))
+                       f'scenario it recorded (give it with --scenario FILE)')
+    else:
+        scenario = load_scenario(yaml.safe_load(scenario_text))
     n = scenario.n_robots
     missing = [f'/robot_{i}/odom' for i in range(n) if f'/robot_{i}/odom' not in counts]
     if missing:
@@ -353,12 +364,14 @@ def write_metrics_csv(metrics: Metrics, path: Path) -> None:
 
 
 def analyze(path: str | Path, out: str | Path | None = None, figures: bool = False,
-            progress: bool = False, video: str | None = None) -> dict[str, Any]:
+            progress: bool = False, video: str | None = None,
+            scenario_file: str | Path | None = None) -> dict[str, Any]:
     """Analyse a run directory or bag; write summary.json, metrics.csv, (``figures``)
     figures/*.png and (``video``: auto, mp4 or gif) the animation figures/run.mp4 or .gif
     into ``out``. Warnings (a truncated bag) go to stderr and into the summary.
+    ``scenario_file``: see :func:`read_bag`.
     """
-    data = read_bag(path)
+    data = read_bag(path, scenario_file)
     for warning in data.warnings:
         print(f'[coverage analyze] warning: {warning}', file=sys.stderr)
     metrics = compute_metrics(data, progress=progress)

@@ -43,11 +43,24 @@ def _parser() -> argparse.ArgumentParser:
     ana.add_argument('--out', help='where to write summary.json, metrics.csv and figures/ '
                                    '(default: the run directory)')
     ana.add_argument('--no-figures', action='store_true', help='skip the figures')
+    ana.add_argument('--scenario', help='the scenario YAML of a bag recorded without one '
+                                        '(e.g. the scenario.yaml written by coverage params)')
     ana.add_argument('--video', action='store_true',
                      help='also write an animation of the run: figures/run.mp4 (ffmpeg) or '
                           'figures/run.gif, 10-20 s long')
     ana.add_argument('--video-format', choices=['auto', 'mp4', 'gif'], default='auto',
                      help='auto: mp4 when ffmpeg is installed, else gif')
+    par = sub.add_parser('params', help='write the parameter files of a run and print the '
+                                        'command that starts each node (by hand, ros2 run)')
+    par.add_argument('scenario', help='scenario YAML (config/scenarios/...)')
+    par.add_argument('--out', required=True, help='directory to create (params/, '
+                                                  'scenario.yaml, commands.txt)')
+    par.add_argument('--seed', type=int, help='seed of the initial positions')
+    par.add_argument('--duration', type=float, help='sim seconds (default: the scenario)')
+    par.add_argument('--mode', choices=['lockstep', 'realtime'], help='timing mode')
+    par.add_argument('--set', action='append', default=[], metavar='KEY=VALUE')
+    par.add_argument('--robots-per-process', type=int, default=1, metavar='K')
+    par.add_argument('--no-markers', action='store_true', help='no visualization node')
     rep = sub.add_parser('reproduce', help="the paper's six cases: figures, table, claims")
     rep.add_argument('--out', required=True, help='report directory')
     rep.add_argument('--seeds', type=int, default=1, help='seeds 1..K per case')
@@ -72,6 +85,45 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument('--seed', type=int)
     sim.add_argument('--set', action='append', default=[], metavar='KEY=VALUE')
     return parser
+
+
+def _params(args: argparse.Namespace) -> int:
+    """``coverage params``: the run directory without the run, and the commands to start it."""
+    overrides = list(args.set)
+    if args.duration is not None:
+        overrides.append(f'duration={args.duration}')
+    if args.mode is not None:
+        overrides.append(f'simulator.mode={args.mode}')
+    try:
+        scenario = load_scenario(args.scenario, overrides, seed=args.seed)
+    except ScenarioError as exc:
+        print(f'coverage: invalid scenario: {exc}', file=sys.stderr)
+        return 2
+    out = Path(args.out).resolve()
+    if args.robots_per_process < 1:
+        print('coverage: --robots-per-process must be >= 1', file=sys.stderr)
+        return 2
+    if out.exists() and any(out.iterdir()):
+        print(f'coverage: --out {out} exists and is not empty', file=sys.stderr)
+        return 2
+    from coverage_sim.runner import node_commands, prepare
+    k = args.robots_per_process
+    paths = prepare(scenario, out, scenario.mode, -(-scenario.n_robots // k))
+    commands = node_commands(scenario, out, paths, k, not args.no_markers)
+    lib = Path(__file__).resolve().parents[1] / 'install' / 'nonholonomic_coverage' / 'lib' / \
+        'nonholonomic_coverage'
+    lines = [f'# {scenario.name}: {scenario.n_robots} robots, {scenario.mode}; every process with '
+             f'the same ROS_DOMAIN_ID, e.g.',
+             'export ROS_DOMAIN_ID=42 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST',
+             '# start the simulator last (it waits for the others); with ros2cli:']
+    lines += [f'ros2 run nonholonomic_coverage {c.executable} --ros-args {" ".join(c.ros_args)}'
+              for c in commands]
+    lines.append('# or, without ros2cli, the installed executables:')
+    lines += [f'{lib / c.executable} --ros-args {" ".join(c.ros_args)}' for c in commands]
+    text = '\n'.join(lines) + '\n'
+    (out / 'commands.txt').write_text(text)
+    print(text, end='')
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,13 +169,16 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:   # raised before any process starts or anything is written
             print(f'coverage: {exc}', file=sys.stderr)
             return 2
+    if args.command == 'params':
+        return _params(args)
     if args.command == 'analyze':
         from coverage_sim.analysis import BagError, analyze
         path = Path(args.path)
         out = Path(args.out) if args.out else (path if (path / 'bag').is_dir() else path.parent)
         try:
             result = analyze(path, out, figures=not args.no_figures, progress=True,
-                             video=args.video_format if args.video else None)
+                             video=args.video_format if args.video else None,
+                             scenario_file=args.scenario)
         except (BagError, ScenarioError, FileNotFoundError) as exc:
             print(f'coverage: {exc}', file=sys.stderr)
             return 2

@@ -122,6 +122,12 @@ class Run:
         self.children.append(child)
         return child
 
+    def launch(self, command: NodeCommand) -> Child:
+        """Start the process of one :class:`NodeCommand`."""
+        return self.start(command.name, command.role, command.module, list(command.ros_args),
+                          command.robots)
+
+
     def stop(self, children: list[Child], timeout: float = 10.0) -> list[Child]:
         """SIGINT the given processes, SIGKILL those still alive after ``timeout``; returns
         the ones that had to be killed.
@@ -142,6 +148,54 @@ class Run:
             c.log.close()
         return killed
 
+
+@dataclass(frozen=True)
+class NodeCommand:
+    """One process of a run: its name (and log file), role, Python module, installed
+    executable (``ros2 run nonholonomic_coverage <executable>``), ROS arguments and robots.
+    """
+
+    name: str
+    role: str
+    module: str
+    executable: str
+    ros_args: tuple[str, ...]
+    robots: tuple[int, ...] = ()
+
+
+def agent_command(ids: tuple[int, ...], agents_params: Path, container: bool) -> NodeCommand:
+    """The process hosting the agents of ``ids``: one agent node, or a container."""
+    if len(ids) == 1 and not container:
+        return NodeCommand(f'robot_{ids[0]}', 'agent', AGENT_MODULE, 'agent',
+                           ('-r', f'__ns:=/robot_{ids[0]}', '--params-file', str(agents_params),
+                            '-p', f'robot_id:={ids[0]}'), ids)
+    return NodeCommand(f'agents_{ids[0]}-{ids[-1]}', 'agent', CONTAINER_MODULE,
+                       'agent_container',
+                       ('--params-file', str(agents_params),
+                        '-p', f'robot_ids:=[{",".join(map(str, ids))}]'), ids)
+
+
+def node_commands(scenario: Scenario, out: Path, paths: dict[str, Path],
+                  robots_per_process: int = 1, markers: bool = True,
+                  scenario_in_bag: bool = True) -> list[NodeCommand]:
+    """Every process of a run of ``scenario`` into ``out`` (parameter files ``paths`` from
+    :func:`prepare`), in start order: recorder, agents, visualizer, simulator last.
+    """
+    n = scenario.n_robots
+    rec = ['-p', f'output:={out / "bag"}', '-p', f'robot_count:={n}']
+    if scenario_in_bag:
+        rec += ['-p', f'scenario_file:={out / "scenario.yaml"}']
+    commands = [NodeCommand('recorder', 'recorder', RECORDER_MODULE, 'recorder',
+                            (*rec, '-p', 'use_sim_time:=true'))]
+    commands += [agent_command(tuple(range(a, min(a + robots_per_process, n))),
+                               paths['agents'], robots_per_process > 1)
+                 for a in range(0, n, robots_per_process)]
+    if markers:
+        commands.append(NodeCommand('visualizer', 'visualizer', VISUALIZER_MODULE,
+                                    'visualizer', ('--params-file', str(paths['agents']))))
+    commands.append(NodeCommand('simulator', 'simulator', SIMULATOR_MODULE, 'simulator',
+                                ('--params-file', str(paths['simulator']))))
+    return commands
 
 def process_usage(pid: int) -> tuple[float, float] | None:
     """(CPU seconds, peak resident memory in MB) of a live process, from /proc."""
@@ -265,17 +319,11 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     print(f'[coverage] {scenario.name}: {n} robots, {mode}, {scenario.duration} s sim time, '
           f'ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, output {out}', flush=True)
 
-    groups = [tuple(range(a, min(a + robots_per_process, n)))
-              for a in range(0, n, robots_per_process)]
+    commands = node_commands(scenario, out, paths, robots_per_process, markers)
+    groups = [c.robots for c in commands if c.role == 'agent']
 
     def start_agents(ids: tuple[int, ...]) -> Child:
-        if len(ids) == 1 and robots_per_process == 1:
-            return run.start(f'robot_{ids[0]}', 'agent', AGENT_MODULE, [
-                '-r', f'__ns:=/robot_{ids[0]}', '--params-file', str(paths['agents']),
-                '-p', f'robot_id:={ids[0]}'], robots=ids)
-        return run.start(f'agents_{ids[0]}-{ids[-1]}', 'agent', CONTAINER_MODULE, [
-            '--params-file', str(paths['agents']),
-            '-p', f'robot_ids:=[{",".join(map(str, ids))}]'], robots=ids)
+        return run.launch(agent_command(ids, paths['agents'], robots_per_process > 1))
 
     def host_of(target: str) -> tuple[int, ...] | None:
         if not target.startswith('robot_'):
@@ -293,20 +341,13 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     try:
         # The runner's own node first, so it has discovered the graph by the first tick.
         watcher = ProgressWatcher(env, scenario, show=progress)
-        recorder = run.start('recorder', 'recorder', RECORDER_MODULE, [
-            '-p', f'output:={out / "bag"}', '-p', f'robot_count:={n}',
-            '-p', f'scenario_file:={out / "scenario.yaml"}', '-p', 'use_sim_time:=true'])
-        for group in groups:
-            start_agents(group)
-        if markers:
-            run.start('visualizer', 'visualizer', VISUALIZER_MODULE,
-                      ['--params-file', str(paths['agents'])])
+        started = [run.launch(c) for c in commands[:-1]]
+        recorder = started[0]
         if live is not None:
             run.start('live_view', 'live', LIVE_MODULE, [
                 '-p', f'robot_count:={n}', '-p', f'host:={live[0]}', '-p', f'port:={live[1]}',
                 '-p', 'use_sim_time:=true'])
-        simulator = run.start('simulator', 'simulator', SIMULATOR_MODULE,
-                              ['--params-file', str(paths['simulator'])])
+        simulator = run.launch(commands[-1])
         while True:
             watcher.poll(0.2)
             sim_t = float(watcher.sim.get('t', -1.0))
