@@ -31,6 +31,7 @@ from coverage_sim.metrics import (
     motion_quality,
 )
 from coverage_sim.scenario import Scenario, load_scenario
+from coverage_sim.sim_status import status_dict
 
 SCENARIO_TOPIC = '/coverage/scenario'
 SIM_STATUS_TOPIC = '/coverage/sim_status'
@@ -93,6 +94,8 @@ def bag_messages(path: Path, topics: set[str] | None = None
 
     def gen() -> Iterator[tuple[str, str, bytes]]:
         try:
+            if not conns:   # rosbags reads every connection when given none
+                return
             for conn, _, raw in reader.messages(connections=conns):
                 yield conn.topic, conn.msgtype, raw
         except Exception as err:  # noqa: BLE001 - a damaged file behind a valid index
@@ -102,10 +105,12 @@ def bag_messages(path: Path, topics: set[str] | None = None
     return gen(), counts, []
 
 
-def read_bag(path: str | Path) -> RunData:
+def read_bag(path: str | Path, scenario_file: str | Path | None = None) -> RunData:
     """Read a rosbag2 directory written by the recorder (or with the same topics), or a run
     directory holding one in bag/. Ticks where some robot's odometry is missing (the end of a
-    truncated bag) are left out.
+    truncated bag) are left out. The scenario is the bag's own (/coverage/scenario), or
+    ``scenario_file`` for a bag recorded without one (given for a bag that has one, it is
+    used and a warning says when they differ).
     """
     path = Path(path)
     if (path / 'bag').is_dir():
@@ -117,10 +122,17 @@ def read_bag(path: str | Path) -> RunData:
     scenario_text = None
     for _, msgtype, raw in scenario_msgs:
         scenario_text = store.deserialize_cdr(raw, msgtype).data
-    if scenario_text is None:
+    if scenario_file is not None:
+        given = yaml.safe_load(Path(scenario_file).read_text())
+        if scenario_text is not None and yaml.safe_load(scenario_text) != given:
+            warnings.append(f'{path}: the bag recorded another scenario than {scenario_file}; '
+                            f'using {scenario_file}')
+        scenario = load_scenario(given)
+    elif scenario_text is None:
         raise BagError(f'{path}: no {SCENARIO_TOPIC} message; the bag does not say which '
-                       f'scenario it recorded')
-    scenario = load_scenario(yaml.safe_load(scenario_text))
+                       f'scenario it recorded (give it with --scenario FILE)')
+    else:
+        scenario = load_scenario(yaml.safe_load(scenario_text))
     n = scenario.n_robots
     missing = [f'/robot_{i}/odom' for i in range(n) if f'/robot_{i}/odom' not in counts]
     if missing:
@@ -140,10 +152,9 @@ def read_bag(path: str | Path) -> RunData:
             check.reject(topic, 'malformed')
             continue
         if topic == SIM_STATUS_TOPIC:
-            status = check.sim_status(msg.data)
-            if status is not None:
-                dropped_at[int(status['tick'])] = [int(i) for i in status.get('dropped', [])]
-                last_status = status
+            status = status_dict(msg)
+            dropped_at[status['tick']] = status['dropped']
+            last_status = status
             continue
         i = int(topic.split('/')[1].split('_')[1])
         if topic.endswith('/odom'):
@@ -242,16 +253,6 @@ class SampleCheck:
         elif first != value:
             self.reject(topic, 'conflicts with an earlier sample')
 
-    def sim_status(self, text: str) -> dict[str, Any] | None:
-        """The simulator's status as a mapping, or None (counted) when it is not one."""
-        try:
-            status = json.loads(text)
-            int(status['tick'])
-        except (ValueError, TypeError, KeyError):
-            self.reject(SIM_STATUS_TOPIC, 'malformed')
-            return None
-        return status if isinstance(status, dict) else None
-
 
 @dataclass(frozen=True)
 class Metrics:
@@ -268,23 +269,31 @@ class Metrics:
     min_boundary_distance: float        # smallest distance of a robot centre to the edges [m]
 
 
+def progress_bar(done: int, total: int, unit: str) -> None:
+    """Redraw the progress bar of ``coverage analyze`` on stderr (about 20 steps; the last,
+    ``done == total``, ends the line).
+    """
+    if done != total and (done - 1) % max(1, total // 20):
+        return
+    bar = '#' * int(30 * done / total)
+    sys.stderr.write(f'\r[coverage analyze] [{bar:<30}] {done}/{total} {unit}'
+                     + ('\n' if done == total else ''))
+    sys.stderr.flush()
+
+
 def compute_metrics(data: RunData, progress: bool = False) -> Metrics:
     """H, MSE, minimum distance and collisions at every recorded tick (``progress``: a
     progress bar on stderr for long bags).
     """
     sc = data.scenario
     total = len(data.states)
-    step = max(1, total // 20)
     counter = ContactCounter(np.full(sc.n_robots, sc.radius), sc.domain)
     hs, mses, dmins, colls = [], [], [], []
     frame = None
     live = data.live if data.live is not None else np.ones(data.states.shape[:2], dtype=bool)
     for k, s in enumerate(data.states):
-        if progress and total > 200 and (k % step == 0 or k == total - 1):
-            done = (k + 1) / total
-            sys.stderr.write(f'\r[coverage analyze] [{"#" * int(30 * done):<30}] '
-                             f'{k + 1}/{total} ticks')
-            sys.stderr.flush()
+        if progress and total > 200:
+            progress_bar(k + 1, total, 'ticks')
         # Coverage of the robots still in the team; contacts with dropped ones still count.
         frame = coverage_frame(s[live[k], :2], sc.domain, sc.density)
         counter.update(s[:, :2])
@@ -293,8 +302,6 @@ def compute_metrics(data: RunData, progress: bool = False) -> Metrics:
         dmins.append(frame.min_distance)
         colls.append(counter.collisions)
     assert frame is not None
-    if progress and total > 200:
-        sys.stderr.write('\n')
     return Metrics(t=data.t, H=np.array(hs), mse=np.array(mses), min_distance=np.array(dmins),
                    collisions=np.array(colls), boundary_exits=counter.boundary_exits,
                    max_error_final=float(frame.errors.max()),
@@ -380,11 +387,14 @@ def write_metrics_csv(metrics: Metrics, path: Path) -> None:
 
 
 def analyze(path: str | Path, out: str | Path | None = None, figures: bool = False,
-            progress: bool = False) -> dict[str, Any]:
-    """Analyse a run directory or bag; write summary.json, metrics.csv and (``figures``)
-    figures/*.png into ``out``. Warnings (a truncated bag) go to stderr and into the summary.
+            progress: bool = False, video: str | None = None,
+            scenario_file: str | Path | None = None) -> dict[str, Any]:
+    """Analyse a run directory or bag; write summary.json, metrics.csv, (``figures``)
+    figures/*.png and (``video``: auto, mp4 or gif) the animation figures/run.mp4 or .gif
+    into ``out``. Warnings (a truncated bag) go to stderr and into the summary.
+    ``scenario_file``: see :func:`read_bag`.
     """
-    data = read_bag(path)
+    data = read_bag(path, scenario_file)
     for warning in data.warnings:
         print(f'[coverage analyze] warning: {warning}', file=sys.stderr)
     metrics = compute_metrics(data, progress=progress)
@@ -397,4 +407,8 @@ def analyze(path: str | Path, out: str | Path | None = None, figures: bool = Fal
         if figures:
             from coverage_sim.figures import write_figures
             write_figures(data, metrics, out / 'figures')
+        if video is not None:
+            from coverage_sim.animation import write_video
+            path = write_video(data, metrics, out / 'figures', video, progress=progress)
+            print(f'[coverage analyze] animation: {path}', file=sys.stderr)
     return result

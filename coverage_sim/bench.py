@@ -8,8 +8,17 @@ and markdown into DIR, each a median over repeats with its spread, all in one ru
 4. the transport ceiling: a bare rclpy swarm of N processes publishing at rate f to one
    shared topic and subscribed to it, receptions per second and CPU per reception;
 5. the ROS system end to end: lockstep real-time factor, wall time per tick, receptions per
-   second, CPU per tick by role and peak memory, one process per robot and in container mode;
-   and a figure of the real-time factor against N.
+   second, CPU per tick by role in steady state (start-up excluded) and peak memory, one
+   process per robot and in container mode; and a figure of the real-time factor against N;
+6. the peer: CoverageControl (C++/CGAL, raster centroids) on its own scenario against our
+   whole-swarm step, side by side in this process, both checked cell by cell against adaptive
+   quadrature (coverage_sim/peer.py; ``make bench-peer`` installs the peer);
+7. real time: s3_bimodal on the wall clock per N (and seed): real-time factor, command
+   lateness (p50, p99, max; the share within one period), command timeouts, collisions,
+   boundary exits, final MSE and the largest |w|.
+
+A table that fails (a child that hangs past its timeout is ended by its PID) writes why into
+DIR/<table>.failed.txt; the other tables are still measured and written.
 """
 
 from __future__ import annotations
@@ -32,8 +41,8 @@ import numpy as np
 
 from coverage_agents.bench_core import bench as agent_step_bench
 from coverage_agents.density import density_from_config
-from coverage_agents.geometry import ConvexDomain, voronoi_cell
-from coverage_agents.integration import cell_moments
+from coverage_agents.geometry import Cell, ConvexDomain, voronoi_cell
+from coverage_agents.integration import CellMoments, cell_moments, cells_moments
 
 BIMODAL = density_from_config({'type': 'gaussian_mixture', 'components': [
     {'mean': [1 / 3, 1 / 3], 'sigma': 0.18}, {'mean': [5 / 3, 5 / 3], 'sigma': 0.18}]})
@@ -158,6 +167,104 @@ def table_swarm(out: Path, repeats: int) -> str:
                        '3. Whole-swarm step: every robot its own cell vs scipy Voronoi')
 
 
+# -- 6: the peer ----------------------------------------------------------------------------
+def swarm_cells(pts: list[tuple[float, float]], domain: ConvexDomain,
+                reach: float = 3.0) -> list[Cell]:
+    """Every robot's own cell, as each robot computes it from the robots within its range.
+
+    The range is ``reach`` mean spacings (sqrt(area / N)); a robot whose cell the range does
+    not certify exact (:func:`voronoi_cell`) computes it again from all the others, so every
+    cell is the exact Voronoi cell.
+    """
+    from scipy.spatial import cKDTree
+    n = len(pts)
+    r = reach * math.sqrt(domain.area / max(n, 1))
+    near = cKDTree(np.asarray(pts, dtype=float).reshape(n, 2)).query_ball_point(pts, r)
+    cells = []
+    for i in range(n):
+        cell = voronoi_cell(pts[i], [pts[j] for j in near[i] if j != i], domain, known_range=r)
+        if not cell.exact:
+            cell = voronoi_cell(pts[i], pts[:i] + pts[i + 1:], domain)
+        cells.append(cell)
+    return cells
+
+
+def peer_row(core: Any, params: dict[str, float], n: int, seed: int, reps: int,
+             check: int) -> list[Any]:
+    """One row of table 6: timings, our errors, and the peer's when it is there."""
+    from coverage_sim import peer
+    from coverage_sim.quadrature import reference_moments
+    sc = peer.scenario(n, seed, params)
+    pts = [(float(x), float(y)) for x, y in sc.robots]
+    dens = sc.density
+
+    def swarm() -> tuple[list[Cell], list[CellMoments]]:
+        cells = swarm_cells(pts, sc.domain)
+        return cells, cells_moments([c.polygon for c in cells], [c.generator for c in cells],
+                                    dens)
+
+    def per_robot() -> None:
+        for c in swarm_cells(pts, sc.domain):
+            cell_moments(c.polygon, c.generator, dens)
+
+    cells, ours = swarm()     # also the warm-up
+    per_robot()
+    system = peer.PeerSystem(core, sc) if core is not None else None
+    steps: list[Callable[[], Any]] = [swarm, per_robot] + ([system.step] if system else [])
+    for step in steps[2:]:
+        step()                # warm-up
+    times: list[list[float]] = [[] for _ in steps]
+    for _ in range(reps):     # interleaved, so that both see the same machine
+        for step, t in zip(steps, times, strict=True):
+            t += timed(step, 1)
+    s_med, s_lo, s_hi = median_spread([1e3 * x for x in times[0]])
+    r_med = statistics.median([1e3 * x for x in times[1]])
+    checked = range(n) if check <= 0 else range(min(n, check))
+    refs = {i: reference_moments(cells[i].polygon, dens, cells[i].generator) for i in checked}
+    ref_c = {i: r[1:3] / r[0] for i, r in refs.items()}
+    mass_err = max(abs(ours[i].mass - r[0]) / r[0] for i, r in refs.items())
+    cent_err = max(math.dist(ours[i].centroid or (math.nan, math.nan), ref_c[i])
+                   / max(cells[i].radius, 1e-300) for i in refs)
+    row: list[Any] = [n, len(refs), s_med, s_lo, s_hi, r_med, mass_err, cent_err]
+    if system is None:
+        return row + [math.nan] * 8
+    p_med, p_lo, p_hi = median_spread([1e3 * x for x in times[2]])
+    p_mass, p_cent = system.moments(system.step())
+    p_dist = [math.dist(p_cent[i], ref_c[i]) for i in refs]
+    p_merr = [abs(p_mass[i] - r[0]) / r[0] for i, r in refs.items()]
+    return row + [p_med, p_lo, p_hi, s_med / p_med, statistics.median(p_dist), max(p_dist),
+                  statistics.median(p_merr), max(p_merr)]
+
+
+def table_peer(out: Path, repeats: int, sizes: Sequence[int], check: int,
+               threads: int = 0, seed: int = 0) -> str:
+    """CoverageControl's step against ours on its scenario, and both against dblquad.
+
+    ``threads`` > 0 sets the peer's OpenMP threads (OMP_NUM_THREADS, before it is loaded);
+    0 leaves its default (one per core). Ours runs on one core.
+    """
+    from coverage_sim import peer
+    if threads > 0:
+        os.environ['OMP_NUM_THREADS'] = str(threads)
+    core, info = peer.load_peer()
+    omp = os.environ.get('OMP_NUM_THREADS', f'default: {os.cpu_count()} cores')
+    params = peer.parameters(core)
+    rows = [peer_row(core, params, n, seed + n, max(3, repeats), check) for n in sizes]
+    title = (f'6. Peer: CoverageControl {info if core is None else "v" + info} on its '
+             f'scenario ({int(params["pWorldMapSize"])} m square, '
+             f'{int(params["pNumGaussianFeatures"])} Gaussians, sigma {params["pMinSigma"]:g}-'
+             f'{params["pMaxSigma"]:g} m, scale {params["pMinPeak"]:g}-{params["pMaxPeak"]:g})'
+             f', peer OpenMP threads {omp}; timings interleaved; errors against dblquad on'
+             f' the checked cells, centroid error of ours relative to the cell radius')
+    if core is None:
+        title += f'. PEER ABSENT: {info}; only our side was measured'
+    return write_table(out, 'peer', [
+        'N', 'cells_checked', 'ours_swarm_ms', 'min', 'max', 'ours_per_robot_ms',
+        'ours_max_rel_mass_err', 'ours_max_rel_centroid_err', 'peer_ms', 'min', 'max',
+        'ours_swarm_over_peer', 'peer_centroid_err_median_m', 'peer_centroid_err_max_m',
+        'peer_rel_mass_err_median', 'peer_rel_mass_err_max'], rows, title)
+
+
 # -- 4: transport ceiling --------------------------------------------------------------------
 TRANSPORT_PEER = r"""
 import resource, sys, time, rclpy
@@ -200,11 +307,18 @@ def transport(n: int, rate: float, seconds: float, executor: str,
                                executor, str(start_at)], env=env, stdout=subprocess.PIPE,
                               text=True) for _ in range(n)]
     total = cpu = 0.0
-    for p in procs:
-        out, _ = p.communicate(timeout=120 + seconds)
-        got, used = out.split()
-        total += float(got)
-        cpu += float(used)
+    deadline = time.monotonic() + 120 + seconds
+    try:
+        for p in procs:
+            out, _ = p.communicate(timeout=max(1.0, deadline - time.monotonic()))
+            got, used = out.split()
+            total += float(got)
+            cpu += float(used)
+    finally:
+        for p in procs:            # a peer that hung: ended by its PID, never by name
+            if p.poll() is None:
+                p.kill()
+                p.wait()
     return total / seconds, 1e6 * cpu / max(total, 1.0)
 
 
@@ -226,16 +340,19 @@ def table_transport(out: Path, n: int, rates: Sequence[float], seconds: float,
 
 
 # -- 5: the system ---------------------------------------------------------------------------
-def system_run(n: int, k: int, duration: float, domain: int, tmp: Path) -> dict[str, Any]:
-    """One lockstep run of s1_gaussian with N robots, K per process; its summary."""
+def system_run(n: int, k: int, duration: float, domain: int, tmp: Path,
+               case: str = 's1_gaussian', mode: str = 'lockstep', seed: int = 1
+               ) -> dict[str, Any]:
+    """One run of ``case`` with N robots, K per process; its summary."""
     from coverage_sim.runner import execute
     from coverage_sim.scenario import load_scenario
+    overrides = [f'robots.count={n}', f'duration={duration}', 'simulator.startup_timeout=600']
+    if mode == 'lockstep':    # a slow machine must not drop robots from the barrier
+        overrides.append('simulator.barrier_timeout=30')
     scenario = load_scenario(Path(__file__).resolve().parents[1] / 'config' / 'scenarios' /
-                             's1_gaussian.yaml', [f'robots.count={n}', f'duration={duration}',
-                                                  'simulator.barrier_timeout=30',
-                                                  'simulator.startup_timeout=600'])
-    out = tmp / f'n{n}_k{k}'
-    code = execute(scenario, out, 'lockstep', progress=False, domain_id=domain,
+                             f'{case}.yaml', overrides, seed=seed)
+    out = tmp / f'{case}_{mode}_n{n}_k{k}_s{seed}'
+    code = execute(scenario, out, mode, progress=False, domain_id=domain,
                    robots_per_process=k)
     summary = json.loads((out / 'summary.json').read_text())
     summary['exit_code'] = code
@@ -254,6 +371,7 @@ def table_system(out: Path, sizes: Sequence[int], container_k: int, duration: fl
                     continue
                 s = system_run(n, k, duration, domain, Path(tmp))
                 ticks = s['ticks'] - 1
+                steady = max(1, s['steady_ticks'])
                 wall = s['simulation_wall_time_s']
                 # receptions per tick: every agent node gets N states and its odometry, the
                 # simulator N torques, the recorder everything (clock, sim status, N odom,
@@ -265,18 +383,49 @@ def table_system(out: Path, sizes: Sequence[int], container_k: int, duration: fl
                 rows.append([n, 'one per robot' if k == 1 else f'container K={k}',
                              s['real_time_factor'], 1e3 * wall / ticks, rec_s,
                              rec_s / ceiling if ceiling else math.nan,
-                             1e3 * p['agent']['cpu_s'] / ticks,
-                             1e3 * p.get('simulator', {}).get('cpu_s', math.nan) / ticks,
-                             1e3 * p['recorder']['cpu_s'] / ticks,
+                             1e3 * p['agent']['cpu_s_steady'] / steady,
+                             1e3 * p.get('simulator', {}).get('cpu_s_steady', math.nan) /
+                             steady,
+                             1e3 * p['recorder']['cpu_s_steady'] / steady,
                              p['agent']['peak_mb_max'],
                              p['agent']['peak_mb_mean'] * p['agent']['count'] / n])
     text = write_table(out, 'system', ['N', 'mode', 'real_time_factor', 'wall_ms_per_tick',
                                        'receptions_per_s', 'of_ceiling', 'agents_cpu_ms_tick',
                                        'simulator_cpu_ms_tick', 'recorder_cpu_ms_tick',
                                        'peak_mb_per_process', 'mb_per_robot'], rows,
-                       f'5. ROS system, lockstep, s1_gaussian, {duration} s sim (CPU includes '
-                       f'process start-up)')
+                       f'5. ROS system, lockstep, s1_gaussian, {duration} s sim (CPU per tick '
+                       f'in steady state: after the first simulated second)')
     return text, rows
+
+
+def table_realtime(out: Path, sizes: Sequence[tuple[int, int]], duration: float,
+                   seeds: int, domain: int) -> str:
+    """s3_bimodal on the wall clock: timing, lateness and safety, per N, K and seed."""
+    from coverage_sim.analysis import read_bag
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n, k in sizes:
+            for seed in range(1, seeds + 1):
+                s = system_run(n, k, duration, domain, Path(tmp), case='s3_bimodal',
+                               mode='realtime', seed=seed)
+                data = read_bag(Path(tmp) / f's3_bimodal_realtime_n{n}_k{k}_s{seed}')
+                late = data.sim_status.get('lateness', {})
+                expected = max(1, int(late.get('expected', 0)))
+                rows.append([n, 'one per robot' if k == 1 else f'container K={k}', seed,
+                             s['real_time_factor'], 1e3 * late.get('p50_s', math.nan),
+                             1e3 * late.get('p99_s', math.nan), 1e3 * late.get('max_s', math.nan),
+                             late.get('within_period', 0) / expected,
+                             data.sim_status.get('command_timeouts'),
+                             data.sim_status.get('ticks_behind'), s['collisions'],
+                             s['boundary_exits'], s['mse_final'],
+                             float(np.abs(data.states[:, :, 4]).max())])
+    return write_table(out, 'realtime', ['N', 'mode', 'seed', 'real_time_factor',
+                                         'lateness_p50_ms', 'lateness_p99_ms',
+                                         'lateness_max_ms', 'within_one_period',
+                                         'command_timeouts', 'ticks_behind', 'collisions',
+                                         'boundary_exits', 'mse_final', 'max_abs_w'], rows,
+                       f'7. Real time, s3_bimodal, {duration} s on the wall clock (lateness: '
+                       f'from the odometry to its command at the simulator, wall ms)')
 
 
 def figure_rtf(rows: list[list[Any]], path: Path) -> None:
@@ -313,38 +462,71 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--transport-n', type=int, default=20)
     ap.add_argument('--transport-rates', default='20,50,100,200')
     ap.add_argument('--transport-seconds', type=float, default=5.0)
-    ap.add_argument('--only', default='1,2,3,4,5', help='which tables')
+    ap.add_argument('--peer-sizes', default='20,50,100,200', help='N of table 6')
+    ap.add_argument('--peer-check', type=int, default=0,
+                    help='cells per N checked against dblquad in table 6 (0: every cell)')
+    ap.add_argument('--peer-threads', type=int, default=0,
+                    help="the peer's OpenMP threads in table 6 (0: its default)")
+    ap.add_argument('--rt-sizes', default='5:1,10:1,20:1,50:10',
+                    help='N:K of table 7 (K robots per process)')
+    ap.add_argument('--rt-duration', type=float, default=10.0, help='sim seconds, table 7')
+    ap.add_argument('--rt-seeds', type=int, default=1, help='seeds 1..S per N, table 7')
+    ap.add_argument('--only', default='1,2,3,4,5,6,7', help='which tables')
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     only = {int(x) for x in args.only.split(',')}
     domain = int(os.environ.get('ROS_DOMAIN_ID', os.getpid() % 100 + 1))
     parts = [f'# coverage bench ({time.strftime("%Y-%m-%d %H:%M")}, {os.cpu_count()} cores)\n']
+
+    def guarded(name: str, make: Callable[[], str]) -> None:
+        """Measure one table; a failure is written to <name>.failed.txt, not fatal."""
+        try:
+            parts.append(make())
+        except Exception as exc:  # noqa: BLE001 - one table's failure ends only that table
+            reason = f'{type(exc).__name__}: {exc}'
+            (out / f'{name}.failed.txt').write_text(reason + '\n')
+            parts.append(f'### {name}: FAILED\n\n{reason}\n')
+            print(f'[coverage bench] table {name} failed: {reason}', file=sys.stderr)
+
     if 1 in only:
-        parts.append(table_agent_step(out, args.repeats))
+        guarded('agent_step', lambda: table_agent_step(out, args.repeats))
     if 2 in only:
-        parts.append(table_accuracy(out, args.repeats))
+        guarded('accuracy', lambda: table_accuracy(out, args.repeats))
     if 3 in only:
-        parts.append(table_swarm(out, args.repeats))
+        guarded('swarm', lambda: table_swarm(out, args.repeats))
     ceiling = 0.0
     if 4 in only:
-        text, ceiling = table_transport(out, args.transport_n,
-                                        [float(r) for r in args.transport_rates.split(',')],
-                                        args.transport_seconds, domain)
-        parts.append(text + f'\nCeiling (EventsExecutor, max over rates): {ceiling:.0f} '
-                            f'receptions/s\n')
+        def transport_table() -> str:
+            nonlocal ceiling
+            text, ceiling = table_transport(out, args.transport_n,
+                                            [float(r) for r in args.transport_rates.split(',')],
+                                            args.transport_seconds, domain)
+            return (text + f'\nCeiling (EventsExecutor, max over rates): {ceiling:.0f} '
+                           f'receptions/s\n')
+        guarded('transport', transport_table)
+    if 7 in only:
+        sizes = [(int(a), int(b)) for a, b in (x.split(':') for x in args.rt_sizes.split(','))]
+        guarded('realtime', lambda: table_realtime(out, sizes, args.rt_duration, args.rt_seeds,
+                                                   domain))
     if 5 in only:
         if not ceiling and (out / 'transport.csv').is_file():   # from an earlier table 4
             with open(out / 'transport.csv') as f:
                 ceiling = max((float(r['receptions_per_s']) for r in csv.DictReader(f)
                                if r['executor'] == 'events'), default=0.0)
-        text, rows = table_system(out, [int(x) for x in args.sizes.split(',')],
-                                  args.container, args.duration, domain, ceiling,
-                                  args.single_max)
-        parts.append(text)
-        if rows:
-            figure_rtf(rows, out / 'rtf_vs_n.png')
-            parts.append('![real-time factor vs N](rtf_vs_n.png)\n')
+        def system_table() -> str:
+            text, rows = table_system(out, [int(x) for x in args.sizes.split(',')],
+                                      args.container, args.duration, domain, ceiling,
+                                      args.single_max)
+            if rows:
+                figure_rtf(rows, out / 'rtf_vs_n.png')
+                text += '\n![real-time factor vs N](rtf_vs_n.png)\n'
+            return text
+        guarded('system', system_table)
+    if 6 in only:
+        guarded('peer', lambda: table_peer(out, args.repeats,
+                                           [int(x) for x in args.peer_sizes.split(',')],
+                                           args.peer_check, args.peer_threads))
     (out / 'bench.md').write_text('\n'.join(parts))
     print(f'[coverage bench] tables in {out}', flush=True)
     return 0

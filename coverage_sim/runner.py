@@ -26,13 +26,20 @@ CONTAINER_MODULE = 'coverage_agents.agent_container'
 #: With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, rmw_fastrtps (Jazzy) sets Fast DDS'
 #: maxInitialPeersRange to 32: about 32 processes on one host discover each other, no more.
 LOCALHOST_PARTICIPANTS = 32
+#: config/fastdds/localhost_many.xml: localhost discovery of up to this many processes.
+MANY_PARTICIPANTS = 100
+MANY_PROFILE = Path(__file__).resolve().parents[1] / 'config' / 'fastdds' / 'localhost_many.xml'
 #: Wall seconds the recorder gets to close its bag after SIGINT before it is killed: closing
 #: writes the MCAP index and metadata.yaml, a second or two even on a loaded machine.
 RECORDER_CLOSE_TIMEOUT = 120.0
+#: Sim seconds after which a run counts as started up (CPU per tick is measured after it).
+WARMUP_S = 1.0
 #: Wall seconds to wait after the last tick for every live agent's answer to it.
 FINAL_ANSWER_TIMEOUT = 10.0
 SIMULATOR_MODULE = 'coverage_sim.simulator_node'
 RECORDER_MODULE = 'coverage_sim.recorder_node'
+VISUALIZER_MODULE = 'coverage_sim.visualizer_node'
+LIVE_MODULE = 'coverage_sim.live_node'
 
 
 def _die_with_parent() -> None:
@@ -54,8 +61,13 @@ def ros_params_file(path: Path, params: dict[str, Any]) -> None:
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}, sort_keys=True))
 
 
-def run_environment(domain_id: int | None = None) -> dict[str, str]:
-    """The environment of the run's processes: a private domain, localhost discovery."""
+def run_environment(domain_id: int | None = None, participants: int = 0) -> dict[str, str]:
+    """The environment of the run's processes: a private domain, localhost discovery.
+
+    More than LOCALHOST_PARTICIPANTS processes (``participants``) on localhost discovery get
+    the Fast DDS profile config/fastdds/localhost_many.xml instead, which finds up to
+    MANY_PARTICIPANTS on this host; beyond, ValueError says which --robots-per-process fits.
+    """
     env = dict(os.environ)
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(domain_id)
@@ -64,6 +76,16 @@ def run_environment(domain_id: int | None = None) -> dict[str, str]:
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
     env['PYTHONUNBUFFERED'] = '1'
+    if env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and \
+            participants > LOCALHOST_PARTICIPANTS:
+        if participants > MANY_PARTICIPANTS:
+            raise ValueError(
+                f'{participants} ROS processes, but localhost discovery finds at most '
+                f'{MANY_PARTICIPANTS} on one host: use --robots-per-process '
+                f'{-(-(participants - 3) // (MANY_PARTICIPANTS - 3))} or more')
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'   # rmw keeps the profile's
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(MANY_PROFILE)
+        env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(MANY_PROFILE)
     return env
 
 
@@ -100,12 +122,19 @@ class Run:
         self.children.append(child)
         return child
 
+    def launch(self, command: NodeCommand) -> Child:
+        """Start the process of one :class:`NodeCommand`."""
+        return self.start(command.name, command.role, command.module, list(command.ros_args),
+                          command.robots)
+
+
     def stop(self, children: list[Child], timeout: float = 10.0) -> list[Child]:
         """SIGINT the given processes, SIGKILL those still alive after ``timeout``; returns
         the ones that had to be killed.
         """
         for c in children:
             if c.process.poll() is None:
+                c.process.send_signal(signal.SIGCONT)   # a stopped process cannot exit
                 c.process.send_signal(signal.SIGINT)
         deadline = time.monotonic() + timeout
         killed = []
@@ -119,6 +148,54 @@ class Run:
             c.log.close()
         return killed
 
+
+@dataclass(frozen=True)
+class NodeCommand:
+    """One process of a run: its name (and log file), role, Python module, installed
+    executable (``ros2 run nonholonomic_coverage <executable>``), ROS arguments and robots.
+    """
+
+    name: str
+    role: str
+    module: str
+    executable: str
+    ros_args: tuple[str, ...]
+    robots: tuple[int, ...] = ()
+
+
+def agent_command(ids: tuple[int, ...], agents_params: Path, container: bool) -> NodeCommand:
+    """The process hosting the agents of ``ids``: one agent node, or a container."""
+    if len(ids) == 1 and not container:
+        return NodeCommand(f'robot_{ids[0]}', 'agent', AGENT_MODULE, 'agent',
+                           ('-r', f'__ns:=/robot_{ids[0]}', '--params-file', str(agents_params),
+                            '-p', f'robot_id:={ids[0]}'), ids)
+    return NodeCommand(f'agents_{ids[0]}-{ids[-1]}', 'agent', CONTAINER_MODULE,
+                       'agent_container',
+                       ('--params-file', str(agents_params),
+                        '-p', f'robot_ids:=[{",".join(map(str, ids))}]'), ids)
+
+
+def node_commands(scenario: Scenario, out: Path, paths: dict[str, Path],
+                  robots_per_process: int = 1, markers: bool = True,
+                  scenario_in_bag: bool = True) -> list[NodeCommand]:
+    """Every process of a run of ``scenario`` into ``out`` (parameter files ``paths`` from
+    :func:`prepare`), in start order: recorder, agents, visualizer, simulator last.
+    """
+    n = scenario.n_robots
+    rec = ['-p', f'output:={out / "bag"}', '-p', f'robot_count:={n}']
+    if scenario_in_bag:
+        rec += ['-p', f'scenario_file:={out / "scenario.yaml"}']
+    commands = [NodeCommand('recorder', 'recorder', RECORDER_MODULE, 'recorder',
+                            (*rec, '-p', 'use_sim_time:=true'))]
+    commands += [agent_command(tuple(range(a, min(a + robots_per_process, n))),
+                               paths['agents'], robots_per_process > 1)
+                 for a in range(0, n, robots_per_process)]
+    if markers:
+        commands.append(NodeCommand('visualizer', 'visualizer', VISUALIZER_MODULE,
+                                    'visualizer', ('--params-file', str(paths['agents']))))
+    commands.append(NodeCommand('simulator', 'simulator', SIMULATOR_MODULE, 'simulator',
+                                ('--params-file', str(paths['simulator']))))
+    return commands
 
 def process_usage(pid: int) -> tuple[float, float] | None:
     """(CPU seconds, peak resident memory in MB) of a live process, from /proc."""
@@ -173,9 +250,14 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0
     return paths
 
 
+FAULT_SIGNALS = {'kill': signal.SIGKILL, 'term': signal.SIGTERM, 'stop': signal.SIGSTOP,
+                 'cont': signal.SIGCONT}
+
+
 @dataclass(frozen=True)
 class Fault:
-    """A fault to inject: ``kill`` (SIGKILL), ``term`` (SIGTERM) or ``restart`` a process
+    """A fault to inject: ``kill`` (SIGKILL), ``term`` (SIGTERM), ``stop`` (SIGSTOP: the
+    process freezes, as a starved computer does), ``cont`` (SIGCONT) or ``restart`` a process
     (``robot_<i>``, ``simulator`` or ``recorder``; restart: agents only) at sim time ``t``.
     """
 
@@ -192,8 +274,9 @@ class Fault:
             t = float(when)
         except ValueError:
             raise ValueError(f'--fault {text!r} must look like kill:robot_2@3.0') from None
-        if action not in ('kill', 'term', 'restart'):
-            raise ValueError(f'--fault {text!r}: action must be kill, term or restart')
+        if action not in FAULT_SIGNALS and action != 'restart':
+            raise ValueError(f'--fault {text!r}: action must be kill, term, stop, cont or '
+                             f'restart')
         agents = {f'robot_{i}' for i in range(n)}
         if target not in agents | {'simulator', 'recorder'}:
             raise ValueError(f'--fault {text!r}: target must be robot_0..robot_{n - 1}, '
@@ -207,28 +290,25 @@ class Fault:
 
 def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             domain_id: int | None = None, faults: list[Fault] | None = None,
-            robots_per_process: int = 1) -> int:
+            robots_per_process: int = 1, markers: bool = True,
+            live: tuple[str, int] | None = None) -> int:
     """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C).
 
     ``faults`` are injected when the simulator's clock passes their time (see :class:`Fault`);
     a fault on robot_<i> acts on the process hosting it (in container mode, with its
     co-hosted robots). ``robots_per_process`` K > 1 hosts K agent nodes per process
-    (agent_container).
+    (agent_container). ``markers`` starts the visualization node (markers on
+    /coverage/markers, recorded); the simulator does not wait for it. ``live`` (host, port)
+    serves the markers and the odometry to the Foxglove app over WebSocket.
     """
     from coverage_sim.analysis import analyze
 
     agent_processes = -(-scenario.n_robots // robots_per_process)
-    env_check = run_environment(domain_id)
-    participants = agent_processes + 3      # simulator, recorder, the runner's own node
-    if env_check.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST' and \
-            participants > LOCALHOST_PARTICIPANTS:
-        raise ValueError(
-            f'{participants} ROS processes, but localhost discovery (rmw_fastrtps) finds at '
-            f'most {LOCALHOST_PARTICIPANTS} on one host: use --robots-per-process '
-            f'{-(-scenario.n_robots // (LOCALHOST_PARTICIPANTS - 3))} or more')
+    # simulator, recorder, the runner's own node, the visualizer and the live view
+    participants = agent_processes + 3 + int(markers) + int(live is not None)
+    env = run_environment(domain_id, participants)   # ValueError before anything is written
     paths = prepare(scenario, out, mode, agent_processes)
     previous_term = signal.signal(signal.SIGTERM, _terminate)
-    env = run_environment(domain_id)
     run = Run(scenario, out, env)
     n = scenario.n_robots
     pending = sorted(faults or [], key=lambda f: f.t)
@@ -239,17 +319,11 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     print(f'[coverage] {scenario.name}: {n} robots, {mode}, {scenario.duration} s sim time, '
           f'ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, output {out}', flush=True)
 
-    groups = [tuple(range(a, min(a + robots_per_process, n)))
-              for a in range(0, n, robots_per_process)]
+    commands = node_commands(scenario, out, paths, robots_per_process, markers)
+    groups = [c.robots for c in commands if c.role == 'agent']
 
     def start_agents(ids: tuple[int, ...]) -> Child:
-        if len(ids) == 1 and robots_per_process == 1:
-            return run.start(f'robot_{ids[0]}', 'agent', AGENT_MODULE, [
-                '-r', f'__ns:=/robot_{ids[0]}', '--params-file', str(paths['agents']),
-                '-p', f'robot_id:={ids[0]}'], robots=ids)
-        return run.start(f'agents_{ids[0]}-{ids[-1]}', 'agent', CONTAINER_MODULE, [
-            '--params-file', str(paths['agents']),
-            '-p', f'robot_ids:=[{",".join(map(str, ids))}]'], robots=ids)
+        return run.launch(agent_command(ids, paths['agents'], robots_per_process > 1))
 
     def host_of(target: str) -> tuple[int, ...] | None:
         if not target.startswith('robot_'):
@@ -259,19 +333,28 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
 
     watcher = None
     usage_by_role: dict[str, dict[str, Any]] = {}
+    # Steady state: CPU of every process when the sim passes warm_t (start-up is over), so
+    # that summary.json can give CPU per tick without start-up.
+    warm_t = min(WARMUP_S, 0.25 * scenario.duration)
+    warm: dict[int, float] | None = None
+    warm_sim: tuple[int, float] = (0, 0.0)
     try:
         # The runner's own node first, so it has discovered the graph by the first tick.
         watcher = ProgressWatcher(env, scenario, show=progress)
-        recorder = run.start('recorder', 'recorder', RECORDER_MODULE, [
-            '-p', f'output:={out / "bag"}', '-p', f'robot_count:={n}',
-            '-p', f'scenario_file:={out / "scenario.yaml"}', '-p', 'use_sim_time:=true'])
-        for group in groups:
-            start_agents(group)
-        simulator = run.start('simulator', 'simulator', SIMULATOR_MODULE,
-                              ['--params-file', str(paths['simulator'])])
+        started = [run.launch(c) for c in commands[:-1]]
+        recorder = started[0]
+        if live is not None:
+            run.start('live_view', 'live', LIVE_MODULE, [
+                '-p', f'robot_count:={n}', '-p', f'host:={live[0]}', '-p', f'port:={live[1]}',
+                '-p', 'use_sim_time:=true'])
+        simulator = run.launch(commands[-1])
         while True:
             watcher.poll(0.2)
             sim_t = float(watcher.sim.get('t', -1.0))
+            if warm is None and sim_t >= warm_t:
+                warm = {c.process.pid: u[0] for c in run.children
+                        if (u := process_usage(c.process.pid)) is not None}
+                warm_sim = (int(watcher.sim['tick']), float(watcher.sim.get('cpu_s', 0.0)))
             while pending and sim_t >= pending[0].t:
                 fault = pending.pop(0)
                 group = host_of(fault.target)
@@ -288,8 +371,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                         start_agents(group)
                         restarted.extend(group)
                 for c in live if fault.action != 'restart' else []:
-                    c.process.send_signal(signal.SIGKILL if fault.action == 'kill'
-                                          else signal.SIGTERM)
+                    c.process.send_signal(FAULT_SIGNALS[fault.action])
             sim_rc = simulator.process.poll()
             if recorder.process.poll() is not None:
                 print(f'\n[coverage] ERROR: the recorder exited with code '
@@ -304,6 +386,12 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                     print(f'\n[coverage] agent {c.name} exited with code '
                           f'{c.process.returncode}; the swarm goes on without it '
                           f'(see logs/{c.name}.log)', file=sys.stderr)
+                if c.role in ('visualizer', 'live') and not c.reported and \
+                        c.process.poll() is not None:
+                    c.reported = True
+                    print(f'\n[coverage] {c.name} exited with code {c.process.returncode}; '
+                          f'the run goes on without it (see logs/{c.name}.log)',
+                          file=sys.stderr)
             if sim_rc is not None:
                 if sim_rc != 0:
                     print(f'\n[coverage] ERROR: the simulator exited with code {sim_rc}; see '
@@ -328,12 +416,14 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             usage = process_usage(c.process.pid) if c.process.poll() is None else None
             if usage is not None:
                 role = usage_by_role.setdefault(c.role, {'cpu_s': 0.0, 'peak_mb': [],
-                                                         'robots': 0})
+                                                         'robots': 0, 'cpu_s_steady': 0.0})
                 role['cpu_s'] += usage[0]
+                if warm is not None and c.process.pid in warm:
+                    role['cpu_s_steady'] += usage[0] - warm[c.process.pid]
                 role['peak_mb'].append(usage[1])
                 role['robots'] += len(c.robots)
         agents = [c for c in run.children if c.role == 'agent']
-        others = [c for c in run.children if c.role == 'simulator']
+        others = [c for c in run.children if c.role in ('simulator', 'visualizer', 'live')]
         run.stop(agents + others)
         recorders = [c for c in run.children if c.role == 'recorder']
         killed = run.stop(recorders, RECORDER_CLOSE_TIMEOUT)
@@ -348,7 +438,9 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     sim_wall = float(watcher.sim.get('wall_s', 0.0)) if watcher is not None else 0.0
     if watcher is not None and 'cpu_s' in watcher.sim:   # it reports its own, it has exited
         usage_by_role['simulator'] = {'cpu_s': float(watcher.sim['cpu_s']),
-                                      'peak_mb': [float(watcher.sim['peak_mb'])], 'robots': 0}
+                                      'peak_mb': [float(watcher.sim['peak_mb'])], 'robots': 0,
+                                      'cpu_s_steady': float(watcher.sim['cpu_s']) - warm_sim[1]}
+    steady_ticks = int(watcher.sim.get('tick', 0)) - warm_sim[0] if watcher and warm else 0
     try:
         result = analyze(out / 'bag', out)
     except Exception as exc:  # noqa: BLE001 - report, keep the exit code meaningful
@@ -363,8 +455,10 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                    'bag_closed': bag_closed,
                    'recorder_exit_code': recorders[0].process.returncode if recorders else None,
                    'robots_per_process': robots_per_process,
-                   # CPU seconds and peak RSS [MB] per role, of the processes alive at the end.
-                   'processes': {role: {'cpu_s': u['cpu_s'],
+                   # CPU seconds and peak RSS [MB] per role, of the processes alive at the end;
+                   # cpu_s_steady: over the last steady_ticks ticks (start-up excluded).
+                   'steady_ticks': steady_ticks,
+                   'processes': {role: {'cpu_s': u['cpu_s'], 'cpu_s_steady': u['cpu_s_steady'],
                                         'peak_mb_max': max(u['peak_mb']),
                                         'peak_mb_mean': sum(u['peak_mb']) / len(u['peak_mb']),
                                         'count': len(u['peak_mb']), 'robots': u['robots']}
@@ -390,12 +484,13 @@ class ProgressWatcher:
     """
 
     def __init__(self, env: dict[str, str], scenario: Scenario, show: bool = True) -> None:
-        os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                    'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+            if key in env:
+                os.environ[key] = env[key]
         import rclpy
-        from coverage_msgs.msg import CoverageStatus
+        from coverage_msgs.msg import CoverageStatus, SimStatus
         from rclpy.context import Context
-        from std_msgs.msg import String
 
         from coverage_agents.ros_common import (
             RELIABLE,
@@ -403,6 +498,7 @@ class ProgressWatcher:
             STATUS_TOPIC,
             STREAM_LATCHED,
         )
+        from coverage_sim.sim_status import status_dict
         self.rclpy = rclpy
         self.context = Context()
         rclpy.init(context=self.context, args=[])
@@ -414,8 +510,8 @@ class ProgressWatcher:
         self.answered: dict[int, int] = {}     # robot -> newest tick its status describes
         self.sim: dict[str, Any] = {}
         self.node.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE)
-        self.node.create_subscription(String, SIM_STATUS_TOPIC,
-                                      lambda m: self.sim.update(json.loads(m.data)),
+        self.node.create_subscription(SimStatus, SIM_STATUS_TOPIC,
+                                      lambda m: self.sim.update(status_dict(m)),
                                       STREAM_LATCHED)
         self.last_print = 0.0
         self.show = show

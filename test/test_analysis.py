@@ -9,15 +9,12 @@ import subprocess
 
 import numpy as np
 import pytest
-import yaml
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 
 from coverage_sim.analysis import BagError, analyze, compute_metrics, read_bag
 from coverage_sim.reference import simulate
 from coverage_sim.reproduce import CASES, README_BEGIN, README_END, reproduce
 from coverage_sim.scenario import load_scenario
-from ros_helpers import ROOT, coverage, executable, private_domain
+from ros_helpers import ROOT, coverage, executable, private_domain, scenario_only_bag
 
 S1 = ROOT / 'config' / 'scenarios' / 's1_bimodal.yaml'
 PNG = b'\x89PNG\r\n\x1a\n'
@@ -61,7 +58,14 @@ def test_coverage_analyze_writes_summary_metrics_and_figures(recorded, tmp_path)
 
 
 @pytest.mark.ros
-def test_a_bag_cut_off_mid_file_is_analysed_up_to_its_end(recorded, tmp_path):
+def test_a_bag_cut_off_mid_file_is_analysed_up_to_its_end(tmp_path):
+    # In real time, so that the run lasts several flush periods of the recorder (a lockstep
+    # run of 4 robots finishes its 6 s within about one wall second).
+    recorded = tmp_path / 'rt'
+    res = coverage(['run', str(S1), '--out', str(recorded), '--no-progress', '--seed', '2',
+                    '--set', 'robots.count=4', '--duration', '4', '--mode', 'realtime'],
+                   private_domain())
+    assert res.returncode == 0, res.stdout + res.stderr
     bag = tmp_path / 'cut'
     shutil.copytree(recorded / 'bag', bag)
     (bag / 'metadata.yaml').unlink()
@@ -81,14 +85,7 @@ def test_a_bag_cut_off_mid_file_is_analysed_up_to_its_end(recorded, tmp_path):
 
 
 def test_a_bag_without_odometry_names_the_missing_topics(tmp_path):
-    store = get_typestore(Stores.ROS2_JAZZY)
-    scenario = load_scenario(S1, ['robots.count=2'])
-    bag = tmp_path / 'bag'
-    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conn = writer.add_connection('/coverage/scenario', 'std_msgs/msg/String',
-                                     typestore=store)
-        msg = store.types['std_msgs/msg/String'](data=yaml.safe_dump(scenario.raw))
-        writer.write(conn, 1, store.serialize_cdr(msg, 'std_msgs/msg/String'))
+    bag = scenario_only_bag(tmp_path / 'bag', load_scenario(S1, ['robots.count=2']).raw)
     with pytest.raises(BagError, match=r"missing topics \['/robot_0/odom', '/robot_1/odom'\]"):
         read_bag(bag)
 
@@ -125,3 +122,16 @@ def test_the_readme_shows_the_generated_figure_and_table():
     for case in CASES:
         assert f'| {case} |' in section
     assert (ROOT / 'docs' / 's3_bimodal_panels.png').read_bytes().startswith(PNG)
+
+
+def test_the_readme_reproduction_section_is_what_the_code_gives_today(tmp_path):
+    """The README's generated numbers, regenerated with the reference engine (it gives the
+    lockstep graph's trajectories); run `coverage reproduce --readme README.md` after a
+    change that moves them."""
+    from coverage_sim.reproduce import readme_numbers, readme_section, run_case
+    results = [run_case(name, ROOT / 'config' / 'scenarios', tmp_path, 1, 'reference', [],
+                        figures=False) for name in CASES]
+    fresh = readme_numbers(readme_section(results, 'coverage reproduce'))
+    current = readme_numbers((ROOT / 'README.md').read_text())
+    assert current == fresh, '\n'.join(
+        f'README: {a}\ntoday:  {b}' for a, b in zip(current, fresh, strict=False) if a != b)
