@@ -196,10 +196,18 @@ class AgentCore:
         command = replace(command, v=v_d, w=w_d)
         # The ramp spans the coming tick, as long as the measured last one (a backward
         # difference spans the last one).
+        ramp = cfg.velocity_reference == 'ramp'
         ref_v, ref_w, dv_d, dw_d = velocity_reference(
             self._previous[:2] if self._previous else None, (v_d, w_d), (own.v, own.w), dt,
-            ramp=cfg.velocity_reference == 'ramp')
-        self._previous = (v_d, w_d, command.theta_d)
+            ramp=ramp)
+        if ramp and self._previous is None:
+            # No feed-forward on a first step: the next ramp starts where this tick's
+            # tracking leaves the robot, so the ramps after it carry no error.
+            share = min(1.0, cfg.k_torque * dt)
+            self._previous = (own.v + share * (v_d - own.v), own.w + share * (w_d - own.w),
+                              command.theta_d)
+        else:
+            self._previous = (v_d, w_d, command.theta_d)
         tau_r, tau_l = computed_torque(cfg.model, own.v, own.w, ref_v, ref_w, dv_d, dw_d,
                                        cfg.k_torque)
         tau_r = clamp(tau_r, cfg.torque_max)

@@ -341,17 +341,18 @@ def velocity_reference(previous: Sequence[float] | None, desired: Sequence[float
     given the previous and the ``desired`` commands (v_d, w_d) and the ``measured`` (v, w).
 
     The torque law needs dv_d/dt; a backward difference of the sampled command
-    (``ramp=False``: reference = desired, slope = (desired - previous) / dt, 0 on a first step)
-    is an impulse applied one tick late: a command that jumps by D in one tick drives v by D
-    past it. With ``ramp`` the reference is the first-order hold of the commands: over the
-    tick it ramps from the previous command (the measured velocity on a first step) to
-    ``desired``, and the slope is exact for the signal tracked. On a matched plant v then
+    (``ramp=False``: reference = desired, slope = (desired - previous) / dt) is an impulse
+    applied one tick late: a command that jumps by D in one tick drives v by D past it. With
+    ``ramp`` the reference is the first-order hold of the commands: over the tick it ramps
+    from the previous command to ``desired``, and the slope is exact for the signal tracked.
+    Without a previous command (a first step, or after a gap) the reference is ``desired``
+    with no slope in either way: a feed-forward held past a late next command would keep
+    accelerating. On a matched plant v then
     equals the command of the tick before: no overshoot, |v| <= v_max, one tick of delay.
     """
-    if previous is None:
-        start = measured if ramp else desired
-    else:
-        start = previous
+    if previous is None:   # a first step (or after a gap): no feed-forward in either way
+        return float(desired[0]), float(desired[1]), 0.0, 0.0
+    start = previous
     slope_v = (desired[0] - start[0]) / dt
     slope_w = (desired[1] - start[1]) / dt
     if ramp:

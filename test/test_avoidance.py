@@ -121,8 +121,12 @@ def test_a_jump_of_the_command_overshoots_only_with_the_backward_difference(ramp
         previous = (v_d, 0.0)
         plant.step(np.array([computed_torque(model, v, w, ref_v, ref_w, dv, dw, 10.0)]), dt)
         speeds.append(plant.state[0, 3])
-    if ramp:   # a matched plant follows the command one tick late, never beyond it
-        assert np.allclose(speeds, commands, atol=1e-9)
+    if ramp:   # a matched plant follows the command one tick late, never beyond it (the
+        # first step has no feed-forward: its error 0.1 halves every tick, K dt = 0.5)
+        errors = np.abs(np.subtract(speeds, commands))
+        assert max(abs(s) for s in speeds) <= 0.2 * 1.001
+        assert np.allclose(errors, 0.1 * 0.5 ** np.arange(len(commands)), rtol=1e-6,
+                           atol=1e-9)
     else:
         assert max(abs(s) for s in speeds) > 0.35
 
