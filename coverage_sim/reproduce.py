@@ -248,8 +248,8 @@ def reproduce(out: Path, seeds: int = 1, engine: str = 'ros',
     results = []
     for name in cases:
         print(f'[coverage reproduce] {name}: {seeds} seed(s), engine {engine}', flush=True)
-        results.append(run_case(name, scenarios_dir, out, seeds, engine, overrides, reuse,
-                                video))
+        results.append(run_case(name, scenarios_dir, out, seeds, engine, overrides,
+                                reuse=reuse, video=video))
     command = (f'coverage reproduce --out {out} --seeds {seeds} --engine {engine}' +
                ''.join(f' --set {o}' for o in overrides))
     body = ["# Reproduction of the paper's Sect. 5\n",
