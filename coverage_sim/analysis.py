@@ -363,19 +363,40 @@ def write_metrics_csv(metrics: Metrics, path: Path) -> None:
                comments='', fmt=['%.6f', '%.12e', '%.12e', '%.9f', '%d'])
 
 
+#: What ``coverage run`` measured of a run and the bag cannot tell (its summary.json keeps
+#: them when the run is analysed again).
+RUN_FACTS = ('wall_time_s', 'simulation_wall_time_s', 'real_time_factor', 'processes',
+             'steady_ticks', 'bag_closed', 'recorder_exit_code', 'messages_missing',
+             'restarted_robots', 'robots_per_process', 'exit_code')
+
+
+def run_facts(run_dir: str | Path) -> dict[str, Any]:
+    """The RUN_FACTS that ``coverage run`` wrote into run_dir/summary.json (none when there
+    is no such file).
+    """
+    try:
+        written = json.loads((Path(run_dir) / 'summary.json').read_text())
+    except (OSError, ValueError):
+        return {}
+    return {k: written[k] for k in RUN_FACTS if k in written} if isinstance(written, dict) \
+        else {}
+
+
 def analyze(path: str | Path, out: str | Path | None = None, figures: bool = False,
             progress: bool = False, video: str | None = None,
             scenario_file: str | Path | None = None) -> dict[str, Any]:
     """Analyse a run directory or bag; write summary.json, metrics.csv, (``figures``)
     figures/*.png and (``video``: auto, mp4 or gif) the animation figures/run.mp4 or .gif
     into ``out``. Warnings (a truncated bag) go to stderr and into the summary.
-    ``scenario_file``: see :func:`read_bag`.
+    ``scenario_file``: see :func:`read_bag`. What ``coverage run`` measured (RUN_FACTS) in an
+    existing out/summary.json is kept.
     """
     data = read_bag(path, scenario_file)
     for warning in data.warnings:
         print(f'[coverage analyze] warning: {warning}', file=sys.stderr)
     metrics = compute_metrics(data, progress=progress)
-    result = summary(data, metrics, warnings=data.warnings)
+    result = summary(data, metrics, warnings=data.warnings,
+                     **(run_facts(out) if out is not None else {}))
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)

@@ -23,6 +23,7 @@ from coverage_sim.analysis import (
     RunData,
     compute_metrics,
     read_bag,
+    run_facts,
     summary,
     write_metrics_csv,
 )
@@ -92,7 +93,8 @@ def run_case(name: str, scenarios_dir: Path, out: Path, seeds: int, engine: str,
             run_dir.mkdir(parents=True, exist_ok=True)
             data = reference_run(scenario)
         metrics: Metrics = compute_metrics(data)
-        result = summary(data, metrics, engine=engine, **run_facts(run_dir, engine))
+        facts = run_facts(run_dir) if engine == 'ros' else {}
+        result = summary(data, metrics, engine=engine, **facts)
         write_metrics_csv(metrics, run_dir / 'metrics.csv')
         (run_dir / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
         if seed == 1 and figures:
@@ -107,24 +109,6 @@ def run_case(name: str, scenarios_dir: Path, out: Path, seeds: int, engine: str,
     return CaseResult(name=name, summaries=sums, delta=_delta(scenario),
                       radius=scenario.radius, avoidance=scenario.agent(0).avoidance,
                       h_increases=h_inc, worst_final_error=worst)
-
-
-#: What ``coverage run`` measured of a ROS run (its summary.json) and the bag cannot tell.
-RUN_FACTS = ('wall_time_s', 'simulation_wall_time_s', 'real_time_factor', 'processes',
-             'bag_closed', 'recorder_exit_code', 'messages_missing', 'exit_code')
-
-
-def run_facts(run_dir: Path, engine: str) -> dict[str, Any]:
-    """The RUN_FACTS of the ROS run in ``run_dir`` (from the summary.json ``coverage run``
-    wrote there), to carry into the case's summary; none for the reference engine.
-    """
-    if engine != 'ros':
-        return {}
-    try:
-        written = json.loads((run_dir / 'summary.json').read_text())
-    except (OSError, ValueError):
-        return {}
-    return {k: written[k] for k in RUN_FACTS if k in written}
 
 
 def _same_run(run_dir: Path, scenario: Scenario) -> bool:

@@ -131,3 +131,16 @@ def test_the_readme_reproduction_section_is_what_the_code_gives_today(tmp_path):
     current = readme_numbers((ROOT / 'README.md').read_text())
     assert current == fresh, '\n'.join(
         f'README: {a}\ntoday:  {b}' for a, b in zip(current, fresh, strict=False) if a != b)
+
+
+@pytest.mark.ros
+def test_analysing_a_run_again_keeps_what_the_run_measured(recorded, tmp_path):
+    again = tmp_path / 'again'
+    shutil.copytree(recorded, again)
+    before = json.loads((again / 'summary.json').read_text())
+    result = analyze(again, again)
+    assert before['real_time_factor'] is not None
+    for key in ('real_time_factor', 'wall_time_s', 'processes', 'bag_closed'):
+        assert result[key] == before[key], key
+    assert json.loads((again / 'summary.json').read_text())['wall_time_s'] == \
+        before['wall_time_s']
