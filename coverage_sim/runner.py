@@ -254,6 +254,8 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0
         'barrier_timeout': scenario.barrier_timeout, 'duration': scenario.duration,
         'startup_timeout': scenario.startup_timeout,
         'realtime_factor': scenario.realtime_factor,
+        'command_timeout': scenario.command_timeout,
+        'max_catchup_ticks': scenario.max_catchup_ticks,
         'initial_poses': [float(v) for v in scenario.initial_poses.ravel()],
         'domain_vertices': [float(c) for v in scenario.domain.vertices for c in v],
     }

@@ -40,7 +40,8 @@ NETWORK_KEYS = {'drop_probability', 'delay', 'seed'}
 ROBOTS_KEYS = {'count', 'initial_heading', 'positions', 'clearance'}
 ROBOT_KEYS = {'radius', 'mass', 'inertia', 'wheel_radius', 'half_wheelbase', 'friction_v',
               'friction_w'}
-SIMULATOR_KEYS = {'mode', 'substeps', 'barrier_timeout', 'realtime_factor', 'startup_timeout'}
+SIMULATOR_KEYS = {'mode', 'substeps', 'barrier_timeout', 'realtime_factor', 'startup_timeout',
+                  'command_timeout', 'max_catchup_ticks'}
 MODES = ('lockstep', 'realtime')
 #: Agent parameters a scenario's controller section may not set (they come from elsewhere).
 _CONTROLLER_FORBIDDEN = {'robot_id', 'radius', 'control_rate', 'domain_vertices'} | {
@@ -68,6 +69,9 @@ class Scenario:
     startup_timeout: float              # [s] wall clock the simulator waits for everyone
     realtime_factor: float
     network: dict[str, float]           # drop_probability, delay [s wall], seed
+    command_timeout: float = 0.0        # [s] sim time, real time: older commands stop a robot
+    #                                     (0: one control period)
+    max_catchup_ticks: int = 5          # real time: ticks integrated per late wake-up at most
 
     @property
     def n_robots(self) -> int:
@@ -237,6 +241,10 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     rtf = _number(sim.get('realtime_factor', 1.0), 'simulator.realtime_factor', positive=True)
     startup = _number(sim.get('startup_timeout', 60.0), 'simulator.startup_timeout',
                       positive=True)
+    command_timeout = _number(sim.get('command_timeout', 0.0), 'simulator.command_timeout',
+                              minimum=0.0)
+    catchup = int(_number(sim.get('max_catchup_ticks', 5), 'simulator.max_catchup_ticks',
+                          minimum=1, integer=True))
 
     net = raw.get('network', {})
     _check_keys(net, NETWORK_KEYS, 'network.')
@@ -288,7 +296,8 @@ def resolve(raw: dict[str, Any]) -> Scenario:
                     domain=domain, density=density, plant=plant, radius=radius,
                     initial_poses=poses, agent_parameters=params, mode=mode, substeps=substeps,
                     barrier_timeout=barrier_timeout, startup_timeout=startup,
-                    realtime_factor=rtf, network=network)
+                    realtime_factor=rtf, network=network, command_timeout=command_timeout,
+                    max_catchup_ticks=catchup)
 
 
 def random_safe_positions(domain: ConvexDomain, count: int, radius: float, clearance: float,

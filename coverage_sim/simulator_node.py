@@ -83,8 +83,10 @@ PARAMETERS = {
     'frame_id': ('world', 'World frame of the odometry poses.'),
     'domain_vertices': ([0.0, 0.0, 2.0, 0.0, 2.0, 2.0, 0.0, 2.0], 'Domain, for boundary exits.'),
     'torque_limit_accepted': (1e3, 'Commands with |torque| above this [N m] are rejected.'),
-    'command_timeout': (0.1, 'Realtime: a robot whose latest command answers odometry older '
-                              'than this [s, sim time] is stopped until a fresh one comes.'),
+    'command_timeout': (0.0, 'Realtime: a robot whose latest command answers odometry older '
+                             'than this [s, sim time] is stopped until a fresh one comes; 0: '
+                             'one control period (a command two ticks old would close the '
+                             'velocity loop over a two-tick delay).'),
     'max_catchup_ticks': (5, 'Realtime: at most this many ticks integrated per wake-up when '
                              'the process was late (beyond, sim time falls behind the wall).'),
 }
@@ -109,8 +111,7 @@ class Simulator(Node):
                              f'got {poses.size}')
         if p['mode'] not in ('lockstep', 'realtime'):
             raise ValueError(f'mode must be lockstep or realtime, got {p["mode"]!r}')
-        for k in ('control_rate', 'barrier_timeout', 'realtime_factor', 'radius',
-                  'command_timeout'):
+        for k in ('control_rate', 'barrier_timeout', 'realtime_factor', 'radius'):
             if not (math.isfinite(float(p[k])) and float(p[k]) > 0):
                 raise ValueError(f'{k} must be > 0, got {p[k]}')
         radius = float(p['radius'])
@@ -131,7 +132,9 @@ class Simulator(Node):
         self.duration = float(p['duration'])
         self.frame_id = p['frame_id']
         self.torque_limit = float(p['torque_limit_accepted'])
-        self.command_timeout = float(p['command_timeout'])
+        self.command_timeout = float(p['command_timeout']) or self.dt
+        if not (math.isfinite(self.command_timeout) and self.command_timeout > 0):
+            raise ValueError(f'command_timeout must be >= 0, got {p["command_timeout"]}')
         self.max_catchup = int(p['max_catchup_ticks'])
         if self.max_catchup < 1:
             raise ValueError(f'max_catchup_ticks must be >= 1, got {self.max_catchup}')

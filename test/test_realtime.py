@@ -46,7 +46,7 @@ def test_a_frozen_agent_s_robot_is_stopped_and_the_swarm_stays_sound(tmp_path):
     statuses = sim_statuses(out)
     stopped_ticks = [s['tick'] for s in statuses if 2 in s['stopped']]
     # Frozen from 3 s to 4 s of sim time: the driver stopped the robot within its command
-    # timeout (0.1 s) and kept it stopped until the agent answered again. (On a loaded
+    # timeout (one period) and kept it stopped until the agent answered again. (On a loaded
     # machine a late command may also stop a robot for a tick elsewhere.)
     frozen = [s['tick'] for s in statuses if 3.5 <= s['t'] <= 3.9]   # runner reacts in ~0.2 s
     assert frozen and set(frozen) <= set(stopped_ticks)
@@ -127,10 +127,10 @@ def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_p
     t = [from_stamp(o.header.stamp) for o in driver.odoms]
     assert max(v[:12]) > 0.0                            # it drove while commanded
     last_answer = t[9]
-    late = [vi for ti, vi in zip(t, v) if ti > last_answer + 0.1 + 0.05 + 1e-9]
+    late = [vi for ti, vi in zip(t, v) if ti > last_answer + 0.05 + 0.05 + 1e-9]
     assert late and all(vi == 0.0 for vi in late)       # stopped within the timeout
     assert driver.status['command_timeouts'] >= 1 and driver.status['stopped'] == [0]
-    assert 'stopped: their latest command is older than 0.1 s' in log.read_text()
+    assert 'stopped: their latest command is older than 0.05 s' in log.read_text()
 
 
 def test_a_robots_own_echoes_are_no_duplicate_but_an_impostor_is(tmp_path):
