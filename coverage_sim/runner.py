@@ -32,10 +32,6 @@ MANY_PROFILE = Path(__file__).resolve().parents[1] / 'config' / 'fastdds' / 'loc
 #: Wall seconds the recorder gets to close its bag after SIGINT before it is killed: closing
 #: writes the MCAP index and metadata.yaml, a second or two even on a loaded machine.
 RECORDER_CLOSE_TIMEOUT = 120.0
-#: Processes that only observe the robots run at a lower CPU priority than the control loops
-#: (agents, simulator): on a busy machine a command must not wait behind a recorder write.
-OBSERVER_ROLES = ('recorder', 'visualizer', 'live')
-OBSERVER_NICE = 5
 #: Sim seconds after which a run counts as started up (CPU per tick is measured after it).
 WARMUP_S = 1.0
 #: Wall seconds to wait after the last tick for every live agent's answer to it.
@@ -53,15 +49,6 @@ def _die_with_parent() -> None:
         ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except OSError:
         pass
-
-
-def _observer_child() -> None:
-    """Before exec, in a process that only observes the robots (recorder, visualizer, live
-    view): die with the runner, and yield the CPU to the control loops (nice +OBSERVER_NICE).
-    They keep up all the same (a few ms per tick) and 200-deep writer histories cover a lag.
-    """
-    _die_with_parent()
-    os.nice(OBSERVER_NICE)
 
 
 def _terminate(signum: int, frame: object) -> None:
@@ -129,9 +116,8 @@ class Run:
         # Appending: a restarted agent continues its log.
         log = open(self.out / 'logs' / f'{name}.log', 'ab')  # noqa: SIM115 - closed in stop
         cmd = [sys.executable, '-m', module, '--ros-args', *ros_args]
-        preexec = _observer_child if role in OBSERVER_ROLES else _die_with_parent
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
-                                stdin=subprocess.DEVNULL, preexec_fn=preexec)
+                                stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         child = Child(name, proc, log, role, robots=robots)
         self.children.append(child)
         return child
