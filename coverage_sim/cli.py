@@ -38,6 +38,9 @@ def _parser() -> argparse.ArgumentParser:
                      help='inject a fault at sim time T: kill (SIGKILL), term (SIGTERM), '
                           'stop (SIGSTOP), cont (SIGCONT) or '
                           'restart robot_<i>, simulator or recorder, e.g. kill:robot_2@3')
+    run.add_argument('--hosts', metavar='FILE',
+                     help='place the processes on hosts (network namespaces, YAML; see '
+                          'README "Robots on separate machines")')
     ana = sub.add_parser('analyze', help='metrics of a recorded run (a run dir or a bag)')
     ana.add_argument('path')
     ana.add_argument('--out', help='where to write summary.json, metrics.csv and figures/ '
@@ -160,12 +163,22 @@ def main(argv: list[str] | None = None) -> int:
         if args.robots_per_process < 1:
             print('coverage: --robots-per-process must be >= 1', file=sys.stderr)
             return 2
+        placement = None
+        if args.hosts is not None:
+            from coverage_sim.hosts import HostsError, load_hosts
+            try:
+                placement = load_hosts(args.hosts, scenario.n_robots, not args.no_markers,
+                                       args.live)
+            except HostsError as exc:
+                print(f'coverage: invalid hosts file: {exc}', file=sys.stderr)
+                return 2
         try:
             return execute(scenario, out, scenario.mode, progress=not args.no_progress,
                            domain_id=args.domain_id, faults=faults,
                            robots_per_process=args.robots_per_process,
                            markers=not args.no_markers,
-                           live=(args.live_host, args.live_port) if args.live else None)
+                           live=(args.live_host, args.live_port) if args.live else None,
+                           placement=placement)
         except ValueError as exc:   # raised before any process starts or anything is written
             print(f'coverage: {exc}', file=sys.stderr)
             return 2

@@ -19,6 +19,7 @@ from typing import IO, Any
 
 import yaml
 
+from coverage_sim.hosts import Placement, check_groups, describe, enter_netns
 from coverage_sim.scenario import Scenario
 
 AGENT_MODULE = 'coverage_agents.agent_node'
@@ -109,14 +110,26 @@ class Run:
     out: Path
     env: dict[str, str]
     children: list[Child] = field(default_factory=list)
+    placement: Placement | None = None   # --hosts: which host runs which process
+
+    def host_env(self, role: str, robots: tuple[int, ...] = ()
+                 ) -> tuple[list[str], dict[str, str]]:
+        """The command prefix and environment of a process of ``role`` (hosting ``robots``):
+        none and the run's, or with --hosts ``ip netns exec`` and its host's.
+        """
+        if self.placement is None:
+            return [], self.env
+        host = self.placement.host_of(role, robots)
+        return host.prefix, self.placement.environment(host, self.env, self.out / 'hosts')
 
     def start(self, name: str, role: str, module: str, ros_args: list[str],
               robots: tuple[int, ...] = ()) -> Child:
-        """Start one node process, its output into logs/<name>.log."""
+        """Start one node process (on its host), its output into logs/<name>.log."""
         # Appending: a restarted agent continues its log.
         log = open(self.out / 'logs' / f'{name}.log', 'ab')  # noqa: SIM115 - closed in stop
-        cmd = [sys.executable, '-m', module, '--ros-args', *ros_args]
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
+        prefix, env = self.host_env(role, robots)
+        cmd = [*prefix, sys.executable, '-m', module, '--ros-args', *ros_args]
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                 stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         child = Child(name, proc, log, role, robots=robots)
         self.children.append(child)
@@ -291,7 +304,7 @@ class Fault:
 def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             domain_id: int | None = None, faults: list[Fault] | None = None,
             robots_per_process: int = 1, markers: bool = True,
-            live: tuple[str, int] | None = None) -> int:
+            live: tuple[str, int] | None = None, placement: Placement | None = None) -> int:
     """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C).
 
     ``faults`` are injected when the simulator's clock passes their time (see :class:`Fault`);
@@ -299,17 +312,23 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     co-hosted robots). ``robots_per_process`` K > 1 hosts K agent nodes per process
     (agent_container). ``markers`` starts the visualization node (markers on
     /coverage/markers, recorded); the simulator does not wait for it. ``live`` (host, port)
-    serves the markers and the odometry to the Foxglove app over WebSocket.
+    serves the markers and the odometry to the Foxglove app over WebSocket. ``placement``
+    (--hosts) starts each process on its host (``ip netns exec``, the host's DDS profile) and
+    moves the runner's own node into the simulator's network namespace.
     """
     from coverage_sim.analysis import analyze
 
     agent_processes = -(-scenario.n_robots // robots_per_process)
     # simulator, recorder, the runner's own node, the visualizer and the live view
     participants = agent_processes + 3 + int(markers) + int(live is not None)
-    env = run_environment(domain_id, participants)   # ValueError before anything is written
+    # ValueError before anything is written; multicast discovery (--hosts) has no limit
+    env = run_environment(domain_id, 0 if placement else participants)
+    if placement is not None:
+        check_groups(placement, [tuple(range(a, min(a + robots_per_process, scenario.n_robots)))
+                                 for a in range(0, scenario.n_robots, robots_per_process)])
     paths = prepare(scenario, out, mode, agent_processes)
     previous_term = signal.signal(signal.SIGTERM, _terminate)
-    run = Run(scenario, out, env)
+    run = Run(scenario, out, env, placement=placement)
     n = scenario.n_robots
     pending = sorted(faults or [], key=lambda f: f.t)
     wall0 = time.monotonic()
@@ -340,7 +359,9 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     warm_sim: tuple[int, float] = (0, 0.0)
     try:
         # The runner's own node first, so it has discovered the graph by the first tick.
-        watcher = ProgressWatcher(env, scenario, show=progress)
+        if placement is not None:   # the runner is the operator's console, beside the sim
+            enter_netns(placement.host_of('runner').netns)
+        watcher = ProgressWatcher(run.host_env('runner')[1], scenario, show=progress)
         started = [run.launch(c) for c in commands[:-1]]
         recorder = started[0]
         if live is not None:
@@ -455,6 +476,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                    'bag_closed': bag_closed,
                    'recorder_exit_code': recorders[0].process.returncode if recorders else None,
                    'robots_per_process': robots_per_process,
+                   'hosts': describe(placement) if placement is not None else None,
                    # CPU seconds and peak RSS [MB] per role, of the processes alive at the end;
                    # cpu_s_steady: over the last steady_ticks ticks (start-up excluded).
                    'steady_ticks': steady_ticks,

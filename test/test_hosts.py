@@ -1,0 +1,176 @@
+"""Robots on separate machines: `coverage run --hosts` places the simulator and recorder on one
+host and the agents on two others (network namespaces joined by a bridge, DDS over UDP only),
+and the lockstep run equals the single-host run bit for bit."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from virtual_lan import Capture, VirtualLan
+
+from coverage_sim.analysis import bag_messages, read_bag
+from coverage_sim.hosts import HostsError, load_hosts
+from ros_helpers import ROOT, coverage, executable, private_domain, ros_env
+
+S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
+ARGS = ['--seed', '4', '--set', 'robots.count=4', '--duration', '2']
+AGENT_HOSTS = {'left': [0, 1], 'right': [2, 3]}
+
+
+def hosts_file(path: Path, hosts: dict) -> Path:
+    """Write ``{'hosts': hosts}`` as YAML at ``path``."""
+    path.write_text(yaml.safe_dump({'hosts': hosts}))
+    return path
+
+
+# --- the hosts file: checked before anything starts (no ROS, no namespaces) ---------------
+
+GOOD = {'base': {'netns': 'ns-base', 'address': '198.18.0.1',
+                 'run': ['simulator', 'recorder']},
+        'left': {'netns': 'ns-left', 'run': ['robot_0', 'robot_1']},
+        'right': {'netns': 'ns-right', 'run': ['agents']}}
+
+
+def test_a_valid_hosts_file_places_every_process(tmp_path):
+    placement = load_hosts(hosts_file(tmp_path / 'h.yaml', GOOD), 4, check_namespaces=False)
+    assert placement.host_of('simulator').name == 'base'
+    assert placement.host_of('visualizer').name == 'base'   # unplaced: beside the simulator
+    assert placement.host_of('runner').name == 'base'
+    assert [placement.host_of('agent', (i,)).name for i in range(4)] == \
+        ['left', 'left', 'right', 'right']
+    assert placement.host_of('agent', (0,)).prefix == ['ip', 'netns', 'exec', 'ns-left']
+    env = placement.environment(placement.host_of('simulator'), {'ROS_DOMAIN_ID': '61'},
+                                tmp_path / 'profiles')
+    profile = Path(env['FASTDDS_DEFAULT_PROFILES_FILE']).read_text()
+    assert '<type>UDPv4</type>' in profile and 'SHM' not in profile
+    assert '<address>198.18.0.1</address>' in profile
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
+    assert env['ROS_DOMAIN_ID'] == '61'
+
+
+@pytest.mark.parametrize(('change', 'message'), [
+    ({'left': {'netns': 'ns-left', 'run': ['robot_0', 'robot_0']}},
+     r'hosts\.left\.run: robot_0 is placed twice'),
+    ({'right': {'netns': 'ns-right', 'run': ['robot_1']}},
+     r'hosts\.right\.run: robot_1 is placed twice \(also on hosts\.left\)'),
+    ({'right': {'netns': 'ns-right', 'run': ['robot_2']}}, r'robot_3 is placed on no host'),
+    ({'right': {'netns': 'ns-right', 'run': ['robot_9']}},
+     r'hosts\.right\.run: .robot_9.: the run has robots robot_0\.\.robot_3'),
+    ({'right': {'netns': 'ns-right', 'run': ['agents', 'planner']}},
+     r"hosts\.right\.run: unknown role 'planner'"),
+    ({'right': {'netns': 'ns-right', 'run': ['agents', 'simulator']}},
+     r'hosts\.right\.run: simulator is placed twice \(also on hosts\.base\)'),
+    ({'base': {'netns': 'ns-base', 'run': ['simulator']}}, r'no host runs the recorder'),
+    ({'right': {'run': ['agents']}}, r'hosts\.right\.netns: the name of a network namespace'),
+    ({'right': {'netns': 'ns-right', 'run': ['agents'], 'adress': '1.2.3.4'}},
+     r'hosts\.right\.adress: unknown key'),
+    ({'right': {'netns': 'ns-right', 'address': '198.18.0.300', 'run': ['agents']}},
+     r'hosts\.right\.address: .198\.18\.0\.300. is not an IPv4 address'),
+])
+def test_a_bad_hosts_file_is_rejected_naming_the_field(tmp_path, change, message):
+    with pytest.raises(HostsError, match=message):
+        load_hosts(hosts_file(tmp_path / 'h.yaml', {**GOOD, **change}), 4,
+                   check_namespaces=False)
+
+
+def test_coverage_run_rejects_a_namespace_that_does_not_exist_before_anything_starts(tmp_path):
+    absent = {h: {**spec, 'netns': f'coverage-test-absent-{h}'} for h, spec in GOOD.items()}
+    out = tmp_path / 'run'
+    res = coverage(['run', S1, '--out', str(out), '--hosts',
+                    str(hosts_file(tmp_path / 'h.yaml', absent)), *ARGS],
+                   private_domain(), timeout=120)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert "hosts.base.netns: no network namespace 'coverage-test-absent-base'" in res.stderr
+    assert not out.exists()
+
+
+# --- real processes on three hosts -----------------------------------------------------------
+
+@pytest.fixture
+def lan():
+    """Three hosts (base, left, right) on one switch; deleted afterwards."""
+    try:
+        lan = VirtualLan(['base', *AGENT_HOSTS], tag=f'cov{private_domain()}t')
+    except (subprocess.CalledProcessError, FileNotFoundError, OSError) as exc:
+        detail = getattr(exc, 'stderr', '') or exc
+        pytest.skip(f'cannot create network namespaces here (needs root and iproute2): '
+                    f'{str(detail).strip()}')
+    try:
+        yield lan
+    finally:
+        lan.close()
+
+
+def messages(bag: Path) -> dict[str, list[bytes]]:
+    """The serialized messages (CDR, as sent) per topic of a bag."""
+    msgs, _, _ = bag_messages(bag)
+    by_topic: dict[str, list[bytes]] = {}
+    for topic, _, raw in msgs:
+        by_topic.setdefault(topic, []).append(raw)
+    return by_topic
+
+
+def crossed(sent: list[bytes], frames: list[bytes]) -> int:
+    """How many of the messages ``sent`` appear, byte for byte, inside a captured frame."""
+    return sum(any(raw in frame for frame in frames) for raw in sent)
+
+
+@pytest.mark.ros
+def test_agents_on_two_other_hosts_give_the_single_host_run_bit_for_bit(tmp_path, lan):
+    hosts = {'base': {'netns': lan.netns['base'], 'address': lan.address['base'],
+                      'run': ['simulator', 'recorder', 'visualizer']}}
+    hosts.update({h: {'netns': lan.netns[h], 'address': lan.address[h],
+                      'run': [f'robot_{i}' for i in robots]}
+                  for h, robots in AGENT_HOSTS.items()})
+    hosts_yaml = hosts_file(tmp_path / 'hosts.yaml', hosts)
+    multi = tmp_path / 'multi'
+    before = {h: lan.counters(h) for h in lan.netns}
+    captures = {h: Capture(lan.netns[h]) for h in AGENT_HOSTS}
+    try:
+        res = subprocess.run(
+            [str(executable('coverage')), 'run', S1, '--out', str(multi), '--no-progress',
+             '--hosts', str(hosts_yaml), *ARGS], env=ros_env(private_domain()),
+            capture_output=True, text=True, timeout=180, cwd=ROOT)
+    finally:
+        frames = {h: c.stop() for h, c in captures.items()}
+    assert res.returncode == 0, res.stdout + res.stderr
+    summary = json.loads((multi / 'summary.json').read_text())
+    assert summary['hosts']['left']['robots'] == [0, 1]
+    assert summary['messages_missing'] == 0
+
+    # Every message between hosts crossed the links, byte for byte: each agent host's eth0
+    # carried its robots' odometry (in) and commands (out), and the other host's robots'
+    # states. Over shared memory none of them would reach an interface.
+    recorded = messages(multi / 'bag')
+    grown = {h: {k: v - before[h][k] for k, v in lan.counters(h).items()} for h in lan.netns}
+    print(f'link counters grown over the run: {grown}; frames captured: '
+          f'{ {h: len(f) for h, f in frames.items()} }; payload bytes per topic: '
+          f'{ {t: sum(map(len, m)) for t, m in recorded.items()} }')
+    for host, robots in AGENT_HOSTS.items():
+        for i in robots:
+            for topic in (f'/robot_{i}/odom', f'/robot_{i}/wheel_torques'):
+                assert crossed(recorded[topic], frames[host]) == len(recorded[topic]) == 41, \
+                    (host, topic)
+        # Its robots' states go out to the other hosts, theirs come in: all of them.
+        assert crossed(recorded['/coverage/agent_states'], frames[host]) == 164, host
+        # The control: what travels between two other hosts never shows up here (unicast
+        # through the switch), so a match means the message crossed this very link.
+        for i in (i for i in range(4) if i not in robots):
+            for topic in (f'/robot_{i}/odom', f'/robot_{i}/wheel_torques'):
+                assert crossed(recorded[topic], frames[host]) == 0, (host, topic)
+        payload = sum(len(m) for i in robots for m in recorded[f'/robot_{i}/odom'])
+        assert grown[host]['rx_bytes'] > payload, (host, grown[host], payload)
+
+    single = tmp_path / 'single'
+    res = coverage(['run', S1, '--out', str(single), '--no-progress', *ARGS],
+                   private_domain(), timeout=180)
+    assert res.returncode == 0, res.stdout + res.stderr
+    a, b = read_bag(multi), read_bag(single)
+    assert a.states.shape == b.states.shape == (41, 4, 5)
+    assert np.array_equal(a.states, b.states)
+    assert np.array_equal(a.torques, b.torques, equal_nan=True)
