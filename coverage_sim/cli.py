@@ -64,6 +64,9 @@ def _parser() -> argparse.ArgumentParser:
     par.add_argument('--set', action='append', default=[], metavar='KEY=VALUE')
     par.add_argument('--robots-per-process', type=int, default=1, metavar='K')
     par.add_argument('--no-markers', action='store_true', help='no visualization node')
+    par.add_argument('--hosts', metavar='FILE',
+                     help='group the commands by host (the hosts file of coverage run '
+                          "--hosts), with each host's environment")
     rep = sub.add_parser('reproduce', help="the paper's six cases: figures, table, claims")
     rep.add_argument('--out', required=True, help='report directory')
     rep.add_argument('--seeds', type=int, default=1, help='seeds 1..K per case')
@@ -109,20 +112,39 @@ def _params(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         print(f'coverage: --out {out} exists and is not empty', file=sys.stderr)
         return 2
+    from coverage_sim.hosts import HostsError, check_groups, load_hosts
     from coverage_sim.runner import node_commands, prepare
     k = args.robots_per_process
-    paths = prepare(scenario, out, scenario.mode, -(-scenario.n_robots // k))
+    n = scenario.n_robots
+    placement = None
+    if args.hosts is not None:
+        try:   # namespaces are the test's stand-in for machines: not needed here
+            placement = load_hosts(args.hosts, n, not args.no_markers, check_namespaces=False)
+            check_groups(placement, [tuple(range(a, min(a + k, n))) for a in range(0, n, k)])
+        except HostsError as exc:
+            print(f'coverage: invalid hosts file: {exc}', file=sys.stderr)
+            return 2
+    paths = prepare(scenario, out, scenario.mode, -(-n // k))
     commands = node_commands(scenario, out, paths, k, not args.no_markers)
     lib = Path(__file__).resolve().parents[1] / 'install' / 'nonholonomic_coverage' / 'lib' / \
         'nonholonomic_coverage'
-    lines = [f'# {scenario.name}: {scenario.n_robots} robots, {scenario.mode}; every process with '
-             f'the same ROS_DOMAIN_ID, e.g.',
-             'export ROS_DOMAIN_ID=42 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST',
-             '# start the simulator last (it waits for the others); with ros2cli:']
-    lines += [f'ros2 run nonholonomic_coverage {c.executable} --ros-args {" ".join(c.ros_args)}'
-              for c in commands]
-    lines.append('# or, without ros2cli, the installed executables:')
-    lines += [f'{lib / c.executable} --ros-args {" ".join(c.ros_args)}' for c in commands]
+    lines = [f'# {scenario.name}: {n} robots, {scenario.mode}; every process with the same '
+             f'ROS_DOMAIN_ID; start the simulator last (it waits for the others)']
+    groups = [('', 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST', commands)]
+    if placement is not None:
+        groups = []
+        for host in placement.hosts:
+            env = placement.environment(host, {}, out / 'hosts')
+            mine = [c for c in commands if placement.host_of(c.role, c.robots) == host]
+            groups.append((f' on host {host.name} ({host.address or "any address"})',
+                           ' '.join(f'{key}={env[key]}' for key in (
+                               'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                               'FASTRTPS_DEFAULT_PROFILES_FILE')), mine))
+    for how, prefix in (('with ros2cli', 'ros2 run nonholonomic_coverage '),
+                        ('without ros2cli, the installed executables', f'{lib}/')):
+        for where, env_line, mine in groups:
+            lines += [f'# {how}{where}:', f'export ROS_DOMAIN_ID=42 {env_line}']
+            lines += [f'{prefix}{c.executable} --ros-args {" ".join(c.ros_args)}' for c in mine]
     text = '\n'.join(lines) + '\n'
     (out / 'commands.txt').write_text(text)
     print(text, end='')

@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from virtual_lan import Capture, VirtualLan
 
 from coverage_sim.analysis import bag_messages, read_bag
 from coverage_sim.hosts import HostsError, load_hosts
 from ros_helpers import ROOT, coverage, executable, private_domain, ros_env
+from virtual_lan import Capture, VirtualLan
 
 S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
 ARGS = ['--seed', '4', '--set', 'robots.count=4', '--duration', '2']
@@ -174,3 +174,18 @@ def test_agents_on_two_other_hosts_give_the_single_host_run_bit_for_bit(tmp_path
     assert a.states.shape == b.states.shape == (41, 4, 5)
     assert np.array_equal(a.states, b.states)
     assert np.array_equal(a.torques, b.torques, equal_nan=True)
+
+
+def test_coverage_params_prints_each_hosts_commands_with_its_environment(tmp_path):
+    out = tmp_path / 'params'
+    res = coverage(['params', S1, '--out', str(out), '--hosts',
+                    str(hosts_file(tmp_path / 'h.yaml', GOOD)), *ARGS], private_domain())
+    assert res.returncode == 0, res.stderr
+    blocks = res.stdout.split('# without ros2cli')[0].split('# with ros2cli on host ')[1:]
+    by_host = {b.split()[0]: [line.split()[3] for line in b.splitlines()
+                              if line.startswith('ros2 run')] for b in blocks}
+    assert by_host == {'base': ['recorder', 'visualizer', 'simulator'],
+                       'left': ['agent', 'agent'], 'right': ['agent', 'agent']}
+    assert f'FASTRTPS_DEFAULT_PROFILES_FILE={out / "hosts" / "left.xml"}' in res.stdout
+    assert '<address>198.18.0.1</address>' in (out / 'hosts' / 'base.xml').read_text()
+    assert '-p robot_id:=1' in blocks[1] and '-p robot_id:=3' in blocks[2]
