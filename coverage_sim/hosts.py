@@ -15,14 +15,19 @@ A hosts file is YAML::
         netns: cov-right
         run: [agents]             # every robot no host names
 
+      discovery: multicast        # optional, the default; or {server: base, port: 11811}
+
 Every robot runs on exactly one host; the simulator and the recorder must be placed; the
 visualizer and the live view, when not placed, run on the simulator's host, and so does the
 runner's own node (the operator's console). Each host's processes get a Fast DDS profile with
 UDPv4 only (no shared memory, so two namespaces of one machine talk over their network as two
-machines do), bound to the host's address, and discover each other by multicast
-(SIMPLE discovery; ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT keeps the profile's
-transports). :func:`load_hosts` checks everything before anything starts and raises
-:class:`HostsError` naming the field.
+machines do), bound to the host's address (ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT keeps
+the profile's transports). They discover each other by multicast (SIMPLE discovery), or with
+``discovery: {server: HOST}`` through a Fast DDS Discovery Server (``fast-discovery-server``,
+started on HOST): every process gets ROS_DISCOVERY_SERVER, and those that count endpoints
+they do not match (simulator, recorder, the runner's node) also ROS_SUPER_CLIENT=TRUE.
+:func:`load_hosts` checks everything before anything starts and raises :class:`HostsError`
+naming the field.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,6 +51,10 @@ ROLES = ('simulator', 'recorder', 'visualizer', 'live')
 #: Roles that run on the simulator's host unless a host names them.
 DEFAULT_TO_SIMULATOR = ('visualizer', 'live')
 HOST_KEYS = {'netns', 'address', 'run'}
+DISCOVERY_PORT = 11811
+#: Roles that count publishers and subscribers of topics they do not subscribe to (without
+#: ROS_SUPER_CLIENT the simulator never sees every agent: tried).
+SUPER_CLIENTS = ('simulator', 'recorder', 'runner')
 CLONE_NEWNET = 0x40000000
 
 PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
@@ -96,19 +106,23 @@ class Placement:
     """Which host runs which process."""
 
     hosts: tuple[Host, ...]
+    #: (host, port) of the Discovery Server, or None for multicast discovery
+    server: tuple[Host, int] | None = None
 
     def host_of(self, role: str, robots: tuple[int, ...] = ()) -> Host:
         """The host of a process of ``role`` (for an agent process: hosting ``robots``)."""
         if role == 'agent':
             return next(h for h in self.hosts if robots[0] in h.robots)
+        if role == 'discovery' and self.server is not None:
+            return self.server[0]
         if role == 'runner':
             role = 'simulator'
         return next(h for h in self.hosts if role in h.roles)
 
-    def environment(self, host: Host, base: dict[str, str], directory: Path
+    def environment(self, host: Host, base: dict[str, str], directory: Path, role: str = ''
                     ) -> dict[str, str]:
-        """The environment of ``host``'s processes: ``base`` with the host's Fast DDS profile
-        (written to ``directory``/<host>.xml) and multicast discovery.
+        """The environment of a process of ``role`` on ``host``: ``base`` with the host's
+        Fast DDS profile (written to ``directory``/<host>.xml) and the discovery settings.
         """
         directory.mkdir(parents=True, exist_ok=True)
         profile = directory / f'{host.name}.xml'
@@ -124,7 +138,26 @@ class Placement:
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'   # rmw keeps the profile's
         env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
         env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(profile)
+        if self.server is not None and role != 'discovery':
+            env['ROS_DISCOVERY_SERVER'] = f'{self.server[0].address}:{self.server[1]}'
+            if role in SUPER_CLIENTS:
+                env['ROS_SUPER_CLIENT'] = 'TRUE'
         return env
+
+    def server_command(self) -> list[str]:
+        """The command of the Discovery Server (server id 0, on its host's address)."""
+        assert self.server is not None
+        host, port = self.server
+        return [*host.prefix, discovery_server_executable(), '-i', '0', '-l',
+                str(host.address), '-p', str(port)]
+
+
+def discovery_server_executable() -> str:
+    """The path of ``fast-discovery-server`` (installed with the Fast DDS wheel in the venv's
+    bin), or '' when there is none.
+    """
+    beside = Path(sys.executable).parent / 'fast-discovery-server'
+    return str(beside) if beside.is_file() else shutil.which('fast-discovery-server') or ''
 
 
 def _robot(item: str, n: int, where: str) -> int:
@@ -148,10 +181,11 @@ def load_hosts(path: str | Path, n_robots: int, markers: bool = True, live: bool
         data = yaml.safe_load(Path(path).read_text())
     except (OSError, yaml.YAMLError) as exc:
         raise HostsError(f'--hosts {path}: cannot read it: {exc}') from None
-    if not isinstance(data, dict) or set(data) != {'hosts'} or \
+    if not isinstance(data, dict) or 'hosts' not in data or \
+            not set(data) <= {'hosts', 'discovery'} or \
             not isinstance(data['hosts'], dict) or not data['hosts']:
-        raise HostsError(f'--hosts {path}: must be a mapping with one key, hosts: a mapping '
-                         f'of host names to {{netns, address, run}}')
+        raise HostsError(f'--hosts {path}: must be a mapping with hosts (host names to '
+                         f'{{netns, address, run}}) and optionally discovery')
     placed_role: dict[str, str] = {}
     placed_robot: dict[int, str] = {}
     rest: str | None = None
@@ -220,6 +254,7 @@ def load_hosts(path: str | Path, n_robots: int, markers: bool = True, live: bool
             roles |= {r for r in DEFAULT_TO_SIMULATOR if r not in placed_role}
         roles = {r for r in roles if wanted.get(r, True)}
         hosts.append(Host(name, netns, address, frozenset(roles), frozenset(robots)))
+    server = _discovery(data.get('discovery', 'multicast'), {h.name: h for h in hosts})
     if check_namespaces:
         if shutil.which('ip') is None:
             raise HostsError('--hosts: the ip command (iproute2) is not installed')
@@ -230,7 +265,29 @@ def load_hosts(path: str | Path, n_robots: int, markers: bool = True, live: bool
             if host.address is not None and host.address not in namespace_addresses(host.netns):
                 raise HostsError(f'hosts.{host.name}.address: {host.address} is not an address '
                                  f'of network namespace {host.netns} (ip -n {host.netns} addr)')
-    return Placement(tuple(hosts))
+        if server is not None and not discovery_server_executable():
+            raise HostsError('discovery.server: fast-discovery-server is not installed (it '
+                             'comes with the Fast DDS wheel; run scripts/setup.sh)')
+    return Placement(tuple(hosts), server)
+
+
+def _discovery(spec: Any, hosts: dict[str, Host]) -> tuple[Host, int] | None:
+    """The Discovery Server's host and port of a hosts file's ``discovery`` (None: multicast)."""
+    if spec == 'multicast':
+        return None
+    if not isinstance(spec, dict) or not set(spec) <= {'server', 'port'} or 'server' not in spec:
+        raise HostsError("discovery: 'multicast' or {server: HOST, port: PORT}")
+    name = spec['server']
+    if name not in hosts:
+        raise HostsError(f'discovery.server: unknown host {name!r} (hosts: '
+                         f'{", ".join(hosts)})')
+    if hosts[name].address is None:
+        raise HostsError(f'discovery.server: host {name} needs an address (hosts.{name}.address)'
+                         f', the one every process contacts')
+    port = spec.get('port', DISCOVERY_PORT)
+    if not isinstance(port, int) or isinstance(port, bool) or not 0 < port < 65536:
+        raise HostsError(f'discovery.port: {port!r} is not a port (1..65535)')
+    return hosts[name], port
 
 
 def namespace_addresses(netns: str) -> set[str]:

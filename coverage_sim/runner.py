@@ -120,15 +120,20 @@ class Run:
         if self.placement is None:
             return [], self.env
         host = self.placement.host_of(role, robots)
-        return host.prefix, self.placement.environment(host, self.env, self.out / 'hosts')
+        return host.prefix, self.placement.environment(host, self.env, self.out / 'hosts', role)
 
     def start(self, name: str, role: str, module: str, ros_args: list[str],
               robots: tuple[int, ...] = ()) -> Child:
         """Start one node process (on its host), its output into logs/<name>.log."""
+        prefix, env = self.host_env(role, robots)
+        return self.start_command(name, role, [*prefix, sys.executable, '-m', module,
+                                               '--ros-args', *ros_args], env, robots)
+
+    def start_command(self, name: str, role: str, cmd: list[str], env: dict[str, str],
+                      robots: tuple[int, ...] = ()) -> Child:
+        """Start the process ``cmd``, its output into logs/<name>.log."""
         # Appending: a restarted agent continues its log.
         log = open(self.out / 'logs' / f'{name}.log', 'ab')  # noqa: SIM115 - closed in stop
-        prefix, env = self.host_env(role, robots)
-        cmd = [*prefix, sys.executable, '-m', module, '--ros-args', *ros_args]
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                 stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         child = Child(name, proc, log, role, robots=robots)
@@ -361,6 +366,9 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         # The runner's own node first, so it has discovered the graph by the first tick.
         if placement is not None:   # the runner is the operator's console, beside the sim
             enter_netns(placement.host_of('runner').netns)
+            if placement.server is not None:
+                run.start_command('discovery_server', 'discovery', placement.server_command(),
+                                  run.host_env('discovery')[1])
         watcher = ProgressWatcher(run.host_env('runner')[1], scenario, show=progress)
         started = [run.launch(c) for c in commands[:-1]]
         recorder = started[0]
@@ -407,7 +415,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                     print(f'\n[coverage] agent {c.name} exited with code '
                           f'{c.process.returncode}; the swarm goes on without it '
                           f'(see logs/{c.name}.log)', file=sys.stderr)
-                if c.role in ('visualizer', 'live') and not c.reported and \
+                if c.role in ('visualizer', 'live', 'discovery') and not c.reported and \
                         c.process.poll() is not None:
                     c.reported = True
                     print(f'\n[coverage] {c.name} exited with code {c.process.returncode}; '
@@ -448,6 +456,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         run.stop(agents + others)
         recorders = [c for c in run.children if c.role == 'recorder']
         killed = run.stop(recorders, RECORDER_CLOSE_TIMEOUT)
+        run.stop([c for c in run.children if c.role == 'discovery'])
         signal.signal(signal.SIGTERM, previous_term)
     bag_closed = (out / 'bag' / 'metadata.yaml').is_file() and not killed
     if not bag_closed:
@@ -507,9 +516,12 @@ class ProgressWatcher:
 
     def __init__(self, env: dict[str, str], scenario: Scenario, show: bool = True) -> None:
         for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                    'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+                    'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
+                    'ROS_DISCOVERY_SERVER', 'ROS_SUPER_CLIENT'):
             if key in env:
                 os.environ[key] = env[key]
+            else:
+                os.environ.pop(key, None)
         import rclpy
         from coverage_msgs.msg import CoverageStatus, SimStatus
         from rclpy.context import Context

@@ -120,14 +120,34 @@ def crossed(sent: list[bytes], frames: list[bytes]) -> int:
     return sum(any(raw in frame for frame in frames) for raw in sent)
 
 
+def to_multicast(frames: list[bytes], group: bytes = bytes([239, 255, 0, 1])) -> int:
+    """How many captured IPv4 frames go to ``group`` (SIMPLE discovery's multicast address)."""
+    return sum(f[12:14] == b'\x08\x00' and f[30:34] == group for f in frames)
+
+
+@pytest.fixture(scope='module')
+def single_host_run(tmp_path_factory):
+    """The reference: the same run with every process on this host (shared memory)."""
+    single = tmp_path_factory.mktemp('single') / 'run'
+    res = coverage(['run', S1, '--out', str(single), '--no-progress', *ARGS],
+                   private_domain(), timeout=180)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return single
+
+
 @pytest.mark.ros
-def test_agents_on_two_other_hosts_give_the_single_host_run_bit_for_bit(tmp_path, lan):
+@pytest.mark.parametrize('discovery', ['multicast', 'server'])
+def test_agents_on_two_other_hosts_give_the_single_host_run_bit_for_bit(
+        tmp_path, lan, discovery, single_host_run):
     hosts = {'base': {'netns': lan.netns['base'], 'address': lan.address['base'],
                       'run': ['simulator', 'recorder', 'visualizer']}}
     hosts.update({h: {'netns': lan.netns[h], 'address': lan.address[h],
                       'run': [f'robot_{i}' for i in robots]}
                   for h, robots in AGENT_HOSTS.items()})
-    hosts_yaml = hosts_file(tmp_path / 'hosts.yaml', hosts)
+    hosts_yaml = tmp_path / 'hosts.yaml'
+    hosts_yaml.write_text(yaml.safe_dump(
+        {'hosts': hosts, 'discovery': 'multicast' if discovery == 'multicast' else
+         {'server': 'base'}}))
     multi = tmp_path / 'multi'
     before = {h: lan.counters(h) for h in lan.netns}
     captures = {h: Capture(lan.netns[h]) for h in AGENT_HOSTS}
@@ -166,11 +186,14 @@ def test_agents_on_two_other_hosts_give_the_single_host_run_bit_for_bit(tmp_path
         payload = sum(len(m) for i in robots for m in recorded[f'/robot_{i}/odom'])
         assert grown[host]['rx_bytes'] > payload, (host, grown[host], payload)
 
-    single = tmp_path / 'single'
-    res = coverage(['run', S1, '--out', str(single), '--no-progress', *ARGS],
-                   private_domain(), timeout=180)
-    assert res.returncode == 0, res.stdout + res.stderr
-    a, b = read_bag(multi), read_bag(single)
+    # Discovery went the chosen way: SIMPLE multicast, or only unicast to the server.
+    for host in AGENT_HOSTS:
+        assert (to_multicast(frames[host]) > 0) == (discovery == 'multicast'), host
+    if discovery == 'server':
+        assert 'Server Addresses:   UDPv4:[198.18.0.1]:11811' in \
+            (multi / 'logs' / 'discovery_server.log').read_text()
+
+    a, b = read_bag(multi), read_bag(single_host_run)
     assert a.states.shape == b.states.shape == (41, 4, 5)
     assert np.array_equal(a.states, b.states)
     assert np.array_equal(a.torques, b.torques, equal_nan=True)
