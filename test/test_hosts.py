@@ -78,6 +78,31 @@ def test_a_bad_hosts_file_is_rejected_naming_the_field(tmp_path, change, message
                    check_namespaces=False)
 
 
+@pytest.mark.parametrize(('discovery', 'message'), [
+    ({'server': 'hub'}, r"discovery\.server: unknown host 'hub' \(hosts: base, left, right\)"),
+    ({'server': 'left'}, r'discovery\.server: host left needs an address'),
+    ({'server': 'base', 'port': 70000}, r'discovery\.port: 70000 is not a port'),
+    ('broadcast', r"discovery: 'multicast' or \{server: HOST, port: PORT\}"),
+])
+def test_a_bad_discovery_setting_is_rejected_naming_the_field(tmp_path, discovery, message):
+    path = tmp_path / 'h.yaml'
+    path.write_text(yaml.safe_dump({'hosts': GOOD, 'discovery': discovery}))
+    with pytest.raises(HostsError, match=message):
+        load_hosts(path, 4, check_namespaces=False)
+
+
+def test_a_discovery_server_gives_clients_its_address_and_counters_a_super_client(tmp_path):
+    path = tmp_path / 'h.yaml'
+    path.write_text(yaml.safe_dump({'hosts': GOOD, 'discovery': {'server': 'base'}}))
+    placement = load_hosts(path, 4, check_namespaces=False)
+    sim = placement.environment(placement.host_of('simulator'), {}, tmp_path, 'simulator')
+    agent = placement.environment(placement.host_of('agent', (0,)), {}, tmp_path, 'agent')
+    assert sim['ROS_DISCOVERY_SERVER'] == agent['ROS_DISCOVERY_SERVER'] == '198.18.0.1:11811'
+    assert sim['ROS_SUPER_CLIENT'] == 'TRUE' and 'ROS_SUPER_CLIENT' not in agent
+    assert placement.server_command()[:4] == ['ip', 'netns', 'exec', 'ns-base']
+    assert placement.server_command()[5:] == ['-i', '0', '-l', '198.18.0.1', '-p', '11811']
+
+
 def test_coverage_run_rejects_a_namespace_that_does_not_exist_before_anything_starts(tmp_path):
     absent = {h: {**spec, 'netns': f'coverage-test-absent-{h}'} for h, spec in GOOD.items()}
     out = tmp_path / 'run'
