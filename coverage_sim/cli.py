@@ -113,14 +113,14 @@ def _params(args: argparse.Namespace) -> int:
         print(f'coverage: --out {out} exists and is not empty', file=sys.stderr)
         return 2
     from coverage_sim.hosts import HostsError, check_groups, load_hosts
-    from coverage_sim.runner import node_commands, prepare
+    from coverage_sim.runner import agent_groups, node_commands, prepare
     k = args.robots_per_process
     n = scenario.n_robots
     placement = None
     if args.hosts is not None:
         try:   # namespaces are the test's stand-in for machines: not needed here
             placement = load_hosts(args.hosts, n, not args.no_markers, check_namespaces=False)
-            check_groups(placement, [tuple(range(a, min(a + k, n))) for a in range(0, n, k)])
+            check_groups(placement, agent_groups(n, k))
         except HostsError as exc:
             print(f'coverage: invalid hosts file: {exc}', file=sys.stderr)
             return 2

@@ -181,6 +181,12 @@ class NodeCommand:
     robots: tuple[int, ...] = ()
 
 
+def agent_groups(n: int, robots_per_process: int) -> list[tuple[int, ...]]:
+    """The robots of each agent process: consecutive ids, ``robots_per_process`` at a time."""
+    return [tuple(range(a, min(a + robots_per_process, n)))
+            for a in range(0, n, robots_per_process)]
+
+
 def agent_command(ids: tuple[int, ...], agents_params: Path, container: bool) -> NodeCommand:
     """The process hosting the agents of ``ids``: one agent node, or a container."""
     if len(ids) == 1 and not container:
@@ -205,9 +211,8 @@ def node_commands(scenario: Scenario, out: Path, paths: dict[str, Path],
         rec += ['-p', f'scenario_file:={out / "scenario.yaml"}']
     commands = [NodeCommand('recorder', 'recorder', RECORDER_MODULE, 'recorder',
                             (*rec, '-p', 'use_sim_time:=true'))]
-    commands += [agent_command(tuple(range(a, min(a + robots_per_process, n))),
-                               paths['agents'], robots_per_process > 1)
-                 for a in range(0, n, robots_per_process)]
+    commands += [agent_command(ids, paths['agents'], robots_per_process > 1)
+                 for ids in agent_groups(n, robots_per_process)]
     if markers:
         commands.append(NodeCommand('visualizer', 'visualizer', VISUALIZER_MODULE,
                                     'visualizer', ('--params-file', str(paths['agents']))))
@@ -329,8 +334,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     # ValueError before anything is written; multicast discovery (--hosts) has no limit
     env = run_environment(domain_id, 0 if placement else participants)
     if placement is not None:
-        check_groups(placement, [tuple(range(a, min(a + robots_per_process, scenario.n_robots)))
-                                 for a in range(0, scenario.n_robots, robots_per_process)])
+        check_groups(placement, agent_groups(scenario.n_robots, robots_per_process))
     paths = prepare(scenario, out, mode, agent_processes)
     previous_term = signal.signal(signal.SIGTERM, _terminate)
     run = Run(scenario, out, env, placement=placement)
