@@ -18,6 +18,8 @@ from coverage_sim.hosts import enter_netns
 
 SUBNET = '198.18.0'
 ETH_P_ALL = 0x0003
+SO_RCVBUFFORCE = 33
+CAPTURE_BUFFER = 64 << 20
 
 
 def _ip(*args: str) -> None:
@@ -95,6 +97,8 @@ class Capture:
         try:
             enter_netns(netns)              # this thread only
             sock = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.htons(ETH_P_ALL))
+            # A starved test process must not lose frames: a large buffer (root may force it).
+            sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, CAPTURE_BUFFER)
             sock.bind((device, 0))
             sock.settimeout(0.1)
         except BaseException as exc:  # noqa: BLE001 - handed to the starting thread
