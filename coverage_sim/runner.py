@@ -19,6 +19,7 @@ from typing import IO, Any
 
 import yaml
 
+from coverage_sim.hosts import Placement, check_groups, describe, enter_netns
 from coverage_sim.scenario import Scenario
 
 AGENT_MODULE = 'coverage_agents.agent_node'
@@ -109,14 +110,31 @@ class Run:
     out: Path
     env: dict[str, str]
     children: list[Child] = field(default_factory=list)
+    placement: Placement | None = None   # --hosts: which host runs which process
+
+    def host_env(self, role: str, robots: tuple[int, ...] = ()
+                 ) -> tuple[list[str], dict[str, str]]:
+        """The command prefix and environment of a process of ``role`` (hosting ``robots``):
+        none and the run's, or with --hosts ``ip netns exec`` and its host's.
+        """
+        if self.placement is None:
+            return [], self.env
+        host = self.placement.host_of(role, robots)
+        return host.prefix, self.placement.environment(host, self.env, self.out / 'hosts', role)
 
     def start(self, name: str, role: str, module: str, ros_args: list[str],
               robots: tuple[int, ...] = ()) -> Child:
-        """Start one node process, its output into logs/<name>.log."""
+        """Start one node process (on its host), its output into logs/<name>.log."""
+        prefix, env = self.host_env(role, robots)
+        return self.start_command(name, role, [*prefix, sys.executable, '-m', module,
+                                               '--ros-args', *ros_args], env, robots)
+
+    def start_command(self, name: str, role: str, cmd: list[str], env: dict[str, str],
+                      robots: tuple[int, ...] = ()) -> Child:
+        """Start the process ``cmd``, its output into logs/<name>.log."""
         # Appending: a restarted agent continues its log.
         log = open(self.out / 'logs' / f'{name}.log', 'ab')  # noqa: SIM115 - closed in stop
-        cmd = [sys.executable, '-m', module, '--ros-args', *ros_args]
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                 stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         child = Child(name, proc, log, role, robots=robots)
         self.children.append(child)
@@ -163,6 +181,12 @@ class NodeCommand:
     robots: tuple[int, ...] = ()
 
 
+def agent_groups(n: int, robots_per_process: int) -> list[tuple[int, ...]]:
+    """The robots of each agent process: consecutive ids, ``robots_per_process`` at a time."""
+    return [tuple(range(a, min(a + robots_per_process, n)))
+            for a in range(0, n, robots_per_process)]
+
+
 def agent_command(ids: tuple[int, ...], agents_params: Path, container: bool) -> NodeCommand:
     """The process hosting the agents of ``ids``: one agent node, or a container."""
     if len(ids) == 1 and not container:
@@ -187,9 +211,8 @@ def node_commands(scenario: Scenario, out: Path, paths: dict[str, Path],
         rec += ['-p', f'scenario_file:={out / "scenario.yaml"}']
     commands = [NodeCommand('recorder', 'recorder', RECORDER_MODULE, 'recorder',
                             (*rec, '-p', 'use_sim_time:=true'))]
-    commands += [agent_command(tuple(range(a, min(a + robots_per_process, n))),
-                               paths['agents'], robots_per_process > 1)
-                 for a in range(0, n, robots_per_process)]
+    commands += [agent_command(ids, paths['agents'], robots_per_process > 1)
+                 for ids in agent_groups(n, robots_per_process)]
     if markers:
         commands.append(NodeCommand('visualizer', 'visualizer', VISUALIZER_MODULE,
                                     'visualizer', ('--params-file', str(paths['agents']))))
@@ -293,7 +316,7 @@ class Fault:
 def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             domain_id: int | None = None, faults: list[Fault] | None = None,
             robots_per_process: int = 1, markers: bool = True,
-            live: tuple[str, int] | None = None) -> int:
+            live: tuple[str, int] | None = None, placement: Placement | None = None) -> int:
     """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C).
 
     ``faults`` are injected when the simulator's clock passes their time (see :class:`Fault`);
@@ -301,17 +324,22 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     co-hosted robots). ``robots_per_process`` K > 1 hosts K agent nodes per process
     (agent_container). ``markers`` starts the visualization node (markers on
     /coverage/markers, recorded); the simulator does not wait for it. ``live`` (host, port)
-    serves the markers and the odometry to the Foxglove app over WebSocket.
+    serves the markers and the odometry to the Foxglove app over WebSocket. ``placement``
+    (--hosts) starts each process on its host (``ip netns exec``, the host's DDS profile) and
+    moves the runner's own node into the simulator's network namespace.
     """
     from coverage_sim.analysis import analyze
 
     agent_processes = -(-scenario.n_robots // robots_per_process)
     # simulator, recorder, the runner's own node, the visualizer and the live view
     participants = agent_processes + 3 + int(markers) + int(live is not None)
-    env = run_environment(domain_id, participants)   # ValueError before anything is written
+    # ValueError before anything is written; multicast discovery (--hosts) has no limit
+    env = run_environment(domain_id, 0 if placement else participants)
+    if placement is not None:
+        check_groups(placement, agent_groups(scenario.n_robots, robots_per_process))
     paths = prepare(scenario, out, mode, agent_processes)
     previous_term = signal.signal(signal.SIGTERM, _terminate)
-    run = Run(scenario, out, env)
+    run = Run(scenario, out, env, placement=placement)
     n = scenario.n_robots
     pending = sorted(faults or [], key=lambda f: f.t)
     wall0 = time.monotonic()
@@ -342,7 +370,12 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     warm_sim: tuple[int, float] = (0, 0.0)
     try:
         # The runner's own node first, so it has discovered the graph by the first tick.
-        watcher = ProgressWatcher(env, scenario, show=progress)
+        if placement is not None:   # the runner is the operator's console, beside the sim
+            enter_netns(placement.host_of('runner').netns)
+            if placement.server is not None:
+                run.start_command('discovery_server', 'discovery', placement.server_command(),
+                                  run.host_env('discovery')[1])
+        watcher = ProgressWatcher(run.host_env('runner')[1], scenario, show=progress)
         started = [run.launch(c) for c in commands[:-1]]
         recorder = started[0]
         if live is not None:
@@ -388,7 +421,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                     print(f'\n[coverage] agent {c.name} exited with code '
                           f'{c.process.returncode}; the swarm goes on without it '
                           f'(see logs/{c.name}.log)', file=sys.stderr)
-                if c.role in ('visualizer', 'live') and not c.reported and \
+                if c.role in ('visualizer', 'live', 'discovery') and not c.reported and \
                         c.process.poll() is not None:
                     c.reported = True
                     print(f'\n[coverage] {c.name} exited with code {c.process.returncode}; '
@@ -429,6 +462,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         run.stop(agents + others)
         recorders = [c for c in run.children if c.role == 'recorder']
         killed = run.stop(recorders, RECORDER_CLOSE_TIMEOUT)
+        run.stop([c for c in run.children if c.role == 'discovery'])
         signal.signal(signal.SIGTERM, previous_term)
     bag_closed = (out / 'bag' / 'metadata.yaml').is_file() and not killed
     if not bag_closed:
@@ -457,6 +491,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                    'bag_closed': bag_closed,
                    'recorder_exit_code': recorders[0].process.returncode if recorders else None,
                    'robots_per_process': robots_per_process,
+                   'hosts': describe(placement) if placement is not None else None,
                    # CPU seconds and peak RSS [MB] per role, of the processes alive at the end;
                    # cpu_s_steady: over the last steady_ticks ticks (start-up excluded).
                    'steady_ticks': steady_ticks,
@@ -487,9 +522,12 @@ class ProgressWatcher:
 
     def __init__(self, env: dict[str, str], scenario: Scenario, show: bool = True) -> None:
         for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                    'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+                    'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
+                    'ROS_DISCOVERY_SERVER', 'ROS_SUPER_CLIENT'):
             if key in env:
                 os.environ[key] = env[key]
+            else:
+                os.environ.pop(key, None)
         import rclpy
         from coverage_msgs.msg import CoverageStatus, SimStatus
         from rclpy.context import Context
