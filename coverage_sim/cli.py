@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from coverage_sim.reproduce import CASES
-from coverage_sim.scenario import ScenarioError, load_scenario
+from coverage_sim.scenario import Scenario, ScenarioError, load_scenario
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -94,17 +94,26 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _params(args: argparse.Namespace) -> int:
-    """``coverage params``: the run directory without the run, and the commands to start it."""
+def _scenario_of(args: argparse.Namespace) -> Scenario | None:
+    """The scenario of ``run`` and ``params`` (with --set, --duration, --mode, --seed), or
+    None after printing why it is invalid.
+    """
     overrides = list(args.set)
     if args.duration is not None:
         overrides.append(f'duration={args.duration}')
     if args.mode is not None:
         overrides.append(f'simulator.mode={args.mode}')
     try:
-        scenario = load_scenario(args.scenario, overrides, seed=args.seed)
+        return load_scenario(args.scenario, overrides, seed=args.seed)
     except ScenarioError as exc:
         print(f'coverage: invalid scenario: {exc}', file=sys.stderr)
+        return None
+
+
+def _params(args: argparse.Namespace) -> int:
+    """``coverage params``: the run directory without the run, and the commands to start it."""
+    scenario = _scenario_of(args)
+    if scenario is None:
         return 2
     out = Path(args.out).resolve()
     if args.robots_per_process < 1:
@@ -160,15 +169,8 @@ def main(argv: list[str] | None = None) -> int:
         return bench_main(argv[1:])
     args = _parser().parse_args(argv)
     if args.command == 'run':
-        overrides = list(args.set)
-        if args.duration is not None:
-            overrides.append(f'duration={args.duration}')
-        if args.mode is not None:
-            overrides.append(f'simulator.mode={args.mode}')
-        try:
-            scenario = load_scenario(args.scenario, overrides, seed=args.seed)
-        except ScenarioError as exc:
-            print(f'coverage: invalid scenario: {exc}', file=sys.stderr)
+        scenario = _scenario_of(args)
+        if scenario is None:
             return 2
         out = Path(args.out)
         if out.exists() and any(out.iterdir()):
