@@ -13,7 +13,7 @@ and markdown into DIR, each a median over repeats with its spread, all in one ru
 6. the peer: CoverageControl (C++/CGAL, raster centroids) on its own scenario against our
    whole-swarm step, side by side in this process, both checked cell by cell against adaptive
    quadrature (coverage_sim/peer.py; ``make bench-peer`` installs the peer);
-7. real time: s3_bimodal on the wall clock per N (and seed): real-time factor, command
+7. real time: s3_bimodal (--rt-case) on the wall clock per N (and seed): real-time factor, command
    lateness (p50, p99, max; the share within one period), command timeouts, collisions,
    boundary exits, final MSE and the largest |w|.
 
@@ -399,16 +399,23 @@ def table_system(out: Path, sizes: Sequence[int], container_k: int, duration: fl
 
 
 def table_realtime(out: Path, sizes: Sequence[tuple[int, int]], duration: float,
-                   seeds: int, domain: int) -> str:
-    """s3_bimodal on the wall clock: timing, lateness and safety, per N, K and seed."""
+                   seeds: int, domain: int, case: str = 's3_bimodal') -> str:
+    """``case`` on the wall clock: timing, lateness and safety, per N, K and seed; a size that
+    fails is named under the table (RuntimeError when every one fails).
+    """
     from coverage_sim.analysis import read_bag
     rows = []
+    failed = []
     with tempfile.TemporaryDirectory() as tmp:
         for n, k in sizes:
             for seed in range(1, seeds + 1):
-                s = system_run(n, k, duration, domain, Path(tmp), case='s3_bimodal',
-                               mode='realtime', seed=seed)
-                data = read_bag(Path(tmp) / f's3_bimodal_realtime_n{n}_k{k}_s{seed}')
+                try:
+                    s = system_run(n, k, duration, domain, Path(tmp), case=case,
+                                   mode='realtime', seed=seed)
+                    data = read_bag(Path(tmp) / f'{case}_realtime_n{n}_k{k}_s{seed}')
+                except Exception as exc:  # noqa: BLE001 - one size failing ends only its row
+                    failed.append(f'N={n} K={k} seed {seed}: {type(exc).__name__}: {exc}')
+                    continue
                 late = data.sim_status.get('lateness', {})
                 expected = max(1, int(late.get('expected', 0)))
                 rows.append([n, 'one per robot' if k == 1 else f'container K={k}', seed,
@@ -419,13 +426,16 @@ def table_realtime(out: Path, sizes: Sequence[tuple[int, int]], duration: float,
                              data.sim_status.get('ticks_behind'), s['collisions'],
                              s['boundary_exits'], s['mse_final'],
                              float(np.abs(data.states[:, :, 4]).max())])
-    return write_table(out, 'realtime', ['N', 'mode', 'seed', 'real_time_factor',
+    if failed and not rows:
+        raise RuntimeError('; '.join(failed))
+    text = write_table(out, 'realtime', ['N', 'mode', 'seed', 'real_time_factor',
                                          'lateness_p50_ms', 'lateness_p99_ms',
                                          'lateness_max_ms', 'within_one_period',
                                          'command_timeouts', 'ticks_behind', 'collisions',
                                          'boundary_exits', 'mse_final', 'max_abs_w'], rows,
-                       f'7. Real time, s3_bimodal, {duration} s on the wall clock (lateness: '
+                       f'7. Real time, {case}, {duration} s on the wall clock (lateness: '
                        f'from the odometry to its command at the simulator, wall ms)')
+    return text + ''.join(f'\nNot measured: {f}\n' for f in failed)
 
 
 def figure_rtf(rows: list[list[Any]], path: Path) -> None:
@@ -467,8 +477,11 @@ def main(argv: list[str] | None = None) -> int:
                     help='cells per N checked against dblquad in table 6 (0: every cell)')
     ap.add_argument('--peer-threads', type=int, default=0,
                     help="the peer's OpenMP threads in table 6 (0: its default)")
-    ap.add_argument('--rt-sizes', default='5:1,10:1,20:1,50:10',
+    ap.add_argument('--rt-sizes', default='5:1,10:1,20:1',
                     help='N:K of table 7 (K robots per process)')
+    ap.add_argument('--rt-case', default='s3_bimodal',
+                    help='scenario of table 7 (50 robots of s3 do not fit the square: use '
+                         's1_bimodal for N = 50)')
     ap.add_argument('--rt-duration', type=float, default=10.0, help='sim seconds, table 7')
     ap.add_argument('--rt-seeds', type=int, default=1, help='seeds 1..S per N, table 7')
     ap.add_argument('--only', default='1,2,3,4,5,6,7', help='which tables')
@@ -508,7 +521,7 @@ def main(argv: list[str] | None = None) -> int:
     if 7 in only:
         sizes = [(int(a), int(b)) for a, b in (x.split(':') for x in args.rt_sizes.split(','))]
         guarded('realtime', lambda: table_realtime(out, sizes, args.rt_duration, args.rt_seeds,
-                                                   domain))
+                                                   domain, args.rt_case))
     if 5 in only:
         if not ceiling and (out / 'transport.csv').is_file():   # from an earlier table 4
             with open(out / 'transport.csv') as f:
