@@ -134,7 +134,7 @@ def _params(args: argparse.Namespace) -> int:
         except HostsError as exc:
             print(f'coverage: invalid hosts file: {exc}', file=sys.stderr)
             return 2
-    paths = prepare(scenario, out, scenario.mode, -(-n // k))
+    paths = prepare(scenario, out, scenario.mode, -(-n // k), watcher=False)
     commands = node_commands(scenario, out, paths, k, not args.no_markers)
     lib = Path(__file__).resolve().parents[1] / 'install' / 'nonholonomic_coverage' / 'lib' / \
         'nonholonomic_coverage'

@@ -233,9 +233,11 @@ def process_usage(pid: int) -> tuple[float, float] | None:
     return cpu, peak
 
 
-def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0
-            ) -> dict[str, Path]:
-    """Create the run directory with scenario.yaml and the parameter files."""
+def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
+            watcher: bool = True) -> dict[str, Path]:
+    """Create the run directory with scenario.yaml and the parameter files (``watcher``:
+    the simulator also waits for the runner's progress watcher, as in ``coverage run``).
+    """
     (out / 'logs').mkdir(parents=True)
     (out / 'params').mkdir()
     raw = dict(scenario.raw)
@@ -259,6 +261,7 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0
         'half_wheelbase': plant.half_wheelbase, 'friction_v': plant.friction_v,
         'friction_w': plant.friction_w, 'control_rate': scenario.control_rate,
         'substeps': scenario.substeps, 'mode': mode, 'recorder': True,
+        'status_subscribers': 2 if watcher else 1,   # the recorder (and the runner's watcher)
         'agent_processes': agent_processes,
         'barrier_timeout': scenario.barrier_timeout, 'duration': scenario.duration,
         'startup_timeout': scenario.startup_timeout,

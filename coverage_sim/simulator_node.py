@@ -76,6 +76,9 @@ PARAMETERS = {
     'agent_processes': (0, 'Processes hosting the agents (container mode; 0: one per robot): '
                            'each subscribes once to the agent states.'),
     'recorder': (False, 'Also wait at start until a recorder subscribes to every topic.'),
+    'status_subscribers': (0, 'Also wait at start until this many nodes subscribe to '
+                              '/coverage/sim_status (coverage run: its progress watcher and the '
+                              'recorder; a short run could end before they were matched).'),
     'settle_time': (1.0, 'Wall seconds to wait after everyone is connected, so that every '
                          'peer has matched every other before tick 0.'),
     'duration': (0.0, 'Sim seconds after which the simulator exits (0: run until stopped).'),
@@ -161,6 +164,7 @@ class Simulator(Node):
         self.expect_recorder = bool(p['recorder'])
         self.agent_processes = int(p['agent_processes']) or n
         self.settle_time = float(p['settle_time'])
+        self.status_subscribers = int(p['status_subscribers'])
         self.recorder_ready = False
         if self.expect_recorder:
             self.create_subscription(String, RECORDER_READY_TOPIC, self.on_recorder_ready,
@@ -230,6 +234,8 @@ class Simulator(Node):
         """
         rec = 1 if self.expect_recorder else 0
         if self.expect_recorder and not self.recorder_ready:
+            return False
+        if self.count_subscribers(SIM_STATUS_TOPIC) < self.status_subscribers:
             return False
         if self.count_publishers(AGENT_STATES_TOPIC) < self.n or \
                 self.count_subscribers(AGENT_STATES_TOPIC) < self.agent_processes + rec:
