@@ -20,6 +20,8 @@ SIM_STATUS_TOPIC = '/coverage/sim_status'
 RECORDER_READY_TOPIC = '/coverage/recorder_ready'
 #: Wall seconds one spin_once of a node's loop waits at most for an event.
 SPIN_TIMEOUT = 0.5
+#: Wall seconds a node that ends by itself waits for its readers to acknowledge its last data.
+FLUSH_TIMEOUT = 3.0
 
 #: Writer history [messages] of every stream: how far a reader (the recorder on a loaded
 #: machine) may fall behind before a reliable KEEP_LAST writer overwrites what it has not
@@ -82,6 +84,7 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     """
     import os
     import sys
+    import time
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -125,6 +128,16 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
         # running, and no callback runs once the loop has ended.
         if nodes and on_exit is not None:
             on_exit(nodes[0])
+        if code == 0 and rclpy.ok():
+            # A node that ends by itself (the simulator after its last tick) hands its last
+            # samples to the asynchronous sender: let the readers acknowledge them first.
+            from rclpy.duration import Duration
+            deadline = time.monotonic() + FLUSH_TIMEOUT
+            for n in nodes:
+                for pub in list(n.publishers):
+                    left = deadline - time.monotonic()
+                    if left > 0:
+                        pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
         executor.shutdown()
         for n in reversed(nodes):
             n.destroy_node()

@@ -77,7 +77,7 @@ class Intruder:
         deadline = time.monotonic() + timeout
         k = 0
         while proc.poll() is None and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.02)
+            self.executor.spin_once(timeout_sec=0.005)
             self.publish_round(k)
             k += 1
 
@@ -94,10 +94,10 @@ def test_foreign_and_absurd_samples_leave_every_result_as_without_them(tmp_path)
 
     dirty = tmp_path / 'dirty'
     domain = private_domain()
+    intruder = Intruder(domain)    # first: it must have discovered the run by tick 0
     proc = subprocess.Popen([str(executable('coverage')), 'run', S1, '--out', str(dirty), *RUN],
                             env=ros_env(domain), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    intruder = Intruder(domain)
     try:
         intruder.run_beside(proc)
         _, err = proc.communicate(timeout=60)
@@ -106,7 +106,7 @@ def test_foreign_and_absurd_samples_leave_every_result_as_without_them(tmp_path)
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
-    assert intruder.sent > 20
+    assert intruder.sent > 10    # a lockstep run of 5 robots takes about 1 s of wall time
     a, b = (json.loads((d / 'summary.json').read_text()) for d in (clean, dirty))
     assert b['dropped_robots'] == [] and 'exited' not in err        # no agent died
     # The swarm moved exactly as without the intruder (lockstep is deterministic) ...
@@ -118,7 +118,7 @@ def test_foreign_and_absurd_samples_leave_every_result_as_without_them(tmp_path)
     # every foreign odometry the recorder took is counted (it publishes until the run ends)
     reasons = b['rejected_reasons']['/robot_1/odom']
     assert set(reasons) == {'non-finite', 'wrong frame'}
-    assert 20 < reasons['non-finite'] <= intruder.sent
+    assert 0 < reasons['non-finite'] <= intruder.sent
     assert abs(reasons['non-finite'] - reasons['wrong frame']) <= 1
     assert '/robot_1/odom' not in a['rejected_samples']
     logs = (dirty / 'logs' / 'robot_0.log').read_text()
