@@ -28,6 +28,7 @@ from coverage_agents.agent_core import AgentCore, RobotState, StepResult
 from coverage_agents.config import AGENT_PARAMETERS, READ_ONLY, agent_config
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
+    FIRST_TICK_TIMEOUT,
     RELIABLE,
     STATES_QOS,
     STATUS_TOPIC,
@@ -49,6 +50,9 @@ OWN_ECHO_TICKS = 200
 EXTRA_PARAMETERS = {
     'expected_robots': (0, 'Team size: at tick 0 wait for robots 0..n-1 (0: only those heard).'),
     'neighbour_timeout': (1.0, 'Wall seconds to wait for the neighbours of a tick; 0: no wait.'),
+    'first_tick_timeout': (FIRST_TICK_TIMEOUT, 'Wall seconds the first step waits for the '
+                                               'expected robots (used when neighbour_timeout '
+                                               '> 0): discovery may still be matching.'),
     'odom_timeout': (10.0, 'Wall seconds without odometry after which the agent exits (3).'),
     'state_drop_probability': (0.0, 'Fault injection: fraction of received neighbour states '
                                     'dropped at random, in [0, 1).'),
@@ -82,6 +86,7 @@ class CoverageAgent(Node):
         self.name = robot_name(self.robot_id)
         self.expected = set(range(int(extra['expected_robots']))) - {self.robot_id}
         self.neighbour_timeout = float(extra['neighbour_timeout'])
+        self.first_tick_timeout = max(float(extra['first_tick_timeout']), self.neighbour_timeout)
         self.odom_timeout = float(extra['odom_timeout'])
         self.drop_probability = float(extra['state_drop_probability'])
         self.delay = float(extra['state_delay'])
@@ -205,7 +210,9 @@ class CoverageAgent(Node):
             self.state_pub.publish(state)
         else:
             self.state_after_step = state
-        self.pending = (own, tick, time.monotonic() + self.neighbour_timeout, interval)
+        wait = self.first_tick_timeout if stamp == self.first_odom_stamp else \
+            self.neighbour_timeout
+        self.pending = (own, tick, time.monotonic() + wait, interval)
         self.awaiting = None
         self.try_step()
         return None
@@ -282,8 +289,12 @@ class CoverageAgent(Node):
 
     def on_deadline(self) -> None:
         """The neighbour wait of the pending step is over (the timer is the deadline: a
-        re-check of the clock could re-arm it for a whole period if it fired a hair early).
+        re-check of the clock could re-arm it for a whole period if it fired a hair early),
+        unless the step is the first one, whose longer wait spans several periods.
         """
+        if self.pending is not None and \
+                time.monotonic() < self.pending[2] - 0.5 * self.neighbour_timeout:
+            return   # the first tick's wait: the timer fires again one period later
         self.deadline_timer.cancel()
         self.try_step(deadline_passed=True)
 
@@ -317,9 +328,11 @@ class CoverageAgent(Node):
         self.deadline_timer.cancel()
         if missing and self.neighbour_timeout > 0:
             self.absent.update(missing)
+            waited = self.first_tick_timeout if own.stamp == self.first_odom_stamp else \
+                self.neighbour_timeout
             self.get_logger().warning(f'tick {tick}: no state from robot(s) {sorted(missing)} '
-                                      f'within {self.neighbour_timeout} s; not waiting for '
-                                      f'them until they are heard again')
+                                      f'within {waited} s; not waiting for them until they '
+                                      f'are heard again')
         self.awaiting = None
         self.pending = None
         result = self.core.step(own, list(self.neighbours.values()), own.stamp,

@@ -28,6 +28,13 @@ FLUSH_TIMEOUT = 3.0
 #: delivered yet: 10 s at 20 Hz. (A depth of 1 lost sim_status and states in the recorder.)
 STREAM_DEPTH = 200
 
+#: Wall seconds the first tick may wait, beyond the usual timeouts, for states and commands:
+#: the simulator starts once the graph shows every endpoint, but a pair of agents may still be
+#: matching their readers and writers (seconds on a loaded machine). The agent states are
+#: transient local, so a late match delays the first states and loses none; a lockstep run
+#: that gave up on them after neighbour_timeout would no longer be deterministic.
+FIRST_TICK_TIMEOUT = 10.0
+
 #: Commands, odometry, status: every message matters in lockstep and in the bag.
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,

@@ -95,21 +95,25 @@ class Recorder(Node):
         # A wall-clock timer: with use_sim_time there is no ROS time before the first /clock.
         self.ready_timer = self.create_timer(0.05, self.check_ready,
                                              clock=RclClock(clock_type=ClockType.STEADY_TIME))
+        self.subscriptions_by_topic: dict[str, Any] = {}
         for topic, msg_type, type_name, qos in topic_list(self.robot_count):
             conn = self.writer.add_connection(topic, type_name, typestore=store)
-            self.create_subscription(msg_type, topic,
-                                     lambda data, c=conn: self.on_message(c, data), qos,
-                                     raw=True)
+            self.subscriptions_by_topic[topic] = self.create_subscription(
+                msg_type, topic, lambda data, c=conn: self.on_message(c, data), qos, raw=True)
         if float(p['flush_period']) > 0:
             self.create_timer(float(p['flush_period']), self.flush,
                               clock=RclClock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'recording to {out}')
 
     def check_ready(self) -> None:
-        """Announce readiness once this node has discovered every robot's publishers."""
+        """Announce readiness once this node's readers are matched to every robot's
+        publishers (matched, not only seen in the graph: a torque sample published before
+        its reader matched would be lost to the bag).
+        """
         n = self.robot_count
-        if self.count_publishers(AGENT_STATES_TOPIC) < n or not all(
-                self.count_publishers(f'/{robot_name(i)}/wheel_torques') >= 1
+        subs = self.subscriptions_by_topic
+        if subs[AGENT_STATES_TOPIC].get_publisher_count() < n or not all(
+                subs[f'/{robot_name(i)}/wheel_torques'].get_publisher_count() >= 1
                 for i in range(n)):
             return
         self.ready = True

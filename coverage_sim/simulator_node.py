@@ -43,6 +43,7 @@ from coverage_agents.dynamics import DriveModel
 from coverage_agents.geometry import ConvexDomain
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
+    FIRST_TICK_TIMEOUT,
     LATCHED,
     RECORDER_READY_TOPIC,
     RELIABLE,
@@ -73,6 +74,10 @@ PARAMETERS = {
     'mode': ('lockstep', 'lockstep or realtime.'),
     'barrier_timeout': (2.0, 'Wall seconds a tick waits for a silent robot before dropping it.'),
     'startup_timeout': (30.0, 'Wall seconds to wait for every agent to connect at start.'),
+    'first_tick_timeout': (FIRST_TICK_TIMEOUT, 'Lockstep: extra wall seconds tick 0 waits '
+                                               'before dropping a silent robot (the agents '
+                                               'wait this long for the first states of the others '
+                                               'while discovery matches).'),
     'agent_processes': (0, 'Processes hosting the agents (container mode; 0: one per robot): '
                            'each subscribes once to the agent states.'),
     'recorder': (False, 'Also wait at start until a recorder subscribes to every topic.'),
@@ -132,6 +137,7 @@ class Simulator(Node):
         self.mode = p['mode']
         self.barrier_timeout = float(p['barrier_timeout'])
         self.startup_timeout = float(p['startup_timeout'])
+        self.first_tick_timeout = float(p['first_tick_timeout'])
         self.duration = float(p['duration'])
         self.frame_id = p['frame_id']
         self.torque_limit = float(p['torque_limit_accepted'])
@@ -177,9 +183,10 @@ class Simulator(Node):
         self.odom_pubs = [self.create_publisher(Odometry, f'/{robot_name(i)}/odom', RELIABLE)
                           for i in range(n)]
         self.status_pub = self.create_publisher(SimStatus, SIM_STATUS_TOPIC, STREAM_LATCHED)
-        for i in range(n):
+        self.torque_subs = [
             self.create_subscription(WheelTorques, f'/{robot_name(i)}/wheel_torques',
                                      lambda msg, i=i: self.on_torques(i, msg), RELIABLE)
+            for i in range(n)]
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == 'lockstep':
             # Start-up polling, then a barrier deadline timer reset at every tick: no idle
@@ -240,8 +247,12 @@ class Simulator(Node):
         if self.count_publishers(AGENT_STATES_TOPIC) < self.n or \
                 self.count_subscribers(AGENT_STATES_TOPIC) < self.agent_processes + rec:
             return False
-        return all(self.count_subscribers(f'/{robot_name(i)}/odom') >= 1 + rec and
-                   self.count_publishers(f'/{robot_name(i)}/wheel_torques') >= 1 and
+        # This node's own endpoints by their matches, not by the graph: a reader the graph
+        # shows may not be matched to this writer yet, and odometry is volatile.
+        if self.status_pub.get_subscription_count() < self.status_subscribers:
+            return False
+        return all(self.odom_pubs[i].get_subscription_count() >= 1 + rec and
+                   self.torque_subs[i].get_publisher_count() >= 1 and
                    self.count_subscribers(f'/{robot_name(i)}/wheel_torques') >= 1 + rec
                    for i in range(self.n))
 
@@ -271,7 +282,13 @@ class Simulator(Node):
             self.startup_timer.cancel()
 
     def on_barrier_timeout(self) -> None:
-        """Drop the robots that missed the barrier deadline of this tick."""
+        """Drop the robots that missed the barrier deadline of this tick (tick 0: also
+        ``first_tick_timeout``; the timer fires every ``barrier_timeout`` until then).
+        """
+        if self.started and self.barrier_tick == self.tick == 0 and \
+                time.monotonic() - self.published_wall[0] < \
+                self.barrier_timeout * 0.5 + self.first_tick_timeout:
+            return
         self.barrier_timer.cancel()
         # The timer is this tick's deadline (armed by publish_tick); a fire left over from a
         # tick already integrated is ignored by the tick check.

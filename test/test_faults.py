@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import time
 
@@ -123,8 +124,12 @@ def test_a_killed_recorder_leaves_a_bag_readable_up_to_its_last_flush(tmp_path):
     assert ana.returncode == 0, ana.stderr
     assert 'not closed' in ana.stderr
     summary = json.loads(ana.stdout)
-    # Killed at t = 4 s (tick 80); a flush every wall second bounds what is lost.
-    assert 20 <= summary['ticks'] <= 81
+    # Killed when the runner saw t >= 4 s (it prints the time it saw; the simulator runs on
+    # while the signal is delivered): the bag ends at most a few ticks after it, and a flush
+    # every wall second bounds what is lost before it.
+    fault_t = float(re.search(r'fault at t=([0-9.]+) s: kill recorder', res.stderr).group(1))
+    assert fault_t >= 4.0
+    assert 20 <= summary['ticks'] <= round(fault_t * 20) + 1 + 10
 
 
 def test_sigterm_to_the_recorder_loses_nothing(tmp_path):
@@ -271,6 +276,36 @@ def test_bad_messages_to_an_agent_are_rejected_counted_and_never_reach_a_torque(
     assert code == 0
     text = log.read_text()
     assert 'duplicate robot id' in text and 'unknown robot 7' in text
+
+
+def test_the_first_step_waits_for_late_matched_neighbours_and_later_steps_do_not(tmp_path):
+    """Tick 0 of a lockstep run may come while two agents are still matching: the first step
+    waits first_tick_timeout for the expected robots (a deterministic run needs them); every
+    later step waits neighbour_timeout only.
+    """
+    domain = private_domain()
+    agent, log = start_agent_0(tmp_path, domain, 'expected_robots:=2',
+                               'neighbour_timeout:=0.3', 'first_tick_timeout:=4.0')
+    try:
+        assert wait_for_line(log, 'waiting for odometry')
+        with Probe(domain) as probe:
+            probe.wait_for_subscriber('/robot_0/odom')
+            probe.odom(0, 1)
+            probe.spin(1.5)                        # five neighbour timeouts: still waiting
+            assert probe.torques == []
+            sent = time.monotonic()
+            probe.state(1, 1, 1.5, 1.5)
+            assert probe.wait_for(lambda: len(probe.torques) == 1, timeout=3.0)
+            assert time.monotonic() - sent < 1.0
+            assert 'not waiting' not in log.read_text()
+            asked = time.monotonic()
+            probe.odom(0, 2)                       # robot 1 stays silent
+            assert probe.wait_for(lambda: len(probe.torques) == 2, timeout=3.0)
+            assert 0.25 < time.monotonic() - asked < 1.5
+    finally:
+        code = stop(agent)
+    assert code == 0
+    assert 'tick 2: no state from robot(s) [1] within 0.3 s' in log.read_text()
 
 
 def test_bad_torques_never_reach_the_plant_or_the_odometry(tmp_path):
