@@ -130,7 +130,9 @@ class AgentCore:
         and predicted by :meth:`visible`. ``dt`` [s] is the measured time since the previous
         step (default the nominal period): the finite differences of Remark 1 and of the
         commands use it, and after a gap longer than MAX_GAP_PERIODS periods (or a
-        non-positive one) they start afresh. Returns the wheel torques and the diagnostics.
+        non-positive one) they start afresh. Returns the command (the wheel torques; with the
+        velocity interface, the desired velocities in ``command`` and zero torques) and the
+        diagnostics.
 
         Never raises on finite input: an own state no robot can have, or a computation that
         fails, gives a braking step (:meth:`brake`) that says why.
@@ -194,6 +196,14 @@ class AgentCore:
             safe = avoidance.barrier((own.x, own.y), own.theta, others_xy, v_d, cfg)
             v_d, repulsing = safe.v, safe.active
         command = replace(command, v=v_d, w=w_d)
+        if cfg.command_interface == 'velocity':
+            # The robot's own velocity loop tracks (v_d, w_d): no computed torque.
+            self._previous = (v_d, w_d, command.theta_d)
+            return StepResult(
+                tau_right=0.0, tau_left=0.0, cell=cell, moments=moments, target=target,
+                position_error=math.hypot(own.x - target[0], own.y - target[1]),
+                command=command, neighbour_count=len(neighbours), repulsing=repulsing,
+                compute_time=time.perf_counter() - start)
         # The ramp spans the coming tick, as long as the measured last one (a backward
         # difference spans the last one).
         ramp = cfg.velocity_reference == 'ramp'
@@ -222,10 +232,11 @@ class AgentCore:
 
     def brake(self, own: RobotState | None, reason: str,
               start: float | None = None) -> StepResult:
-        """A step that stops the robot: the computed torque toward v = w = 0 (no
-        feed-forward), limited by ``torque_max``, from the measured velocities when they are
-        finite (however fast: a runaway robot is braked, as hard as at the accepted bounds),
-        else zero torques. Forgets the finite-difference memory.
+        """A step that stops the robot: the command v = w = 0 and, with the torque interface,
+        the computed torque toward it (no feed-forward), limited by ``torque_max``, from the
+        measured velocities when they are finite (however fast: a runaway robot is braked, as
+        hard as at the accepted bounds), else zero torques. Forgets the finite-difference
+        memory.
         ``own`` None: nothing is known of the robot (zero torques).
         """
         start = time.perf_counter() if start is None else start
@@ -236,7 +247,8 @@ class AgentCore:
         if own is not None:
             if math.isfinite(own.x) and math.isfinite(own.y):
                 x, y = own.x, own.y
-            if math.isfinite(own.v) and math.isfinite(own.w):
+            if math.isfinite(own.v) and math.isfinite(own.w) and \
+                    cfg.command_interface == 'torque':
                 # Velocities beyond the accepted bounds brake as hard as at the bounds.
                 v = clamp(own.v, cfg.bounds.max_speed)
                 w = clamp(own.w, cfg.bounds.max_yaw_rate)

@@ -2,7 +2,9 @@
 
 Subscribes to its own ``odom`` and to /coverage/agent_states; each tick it broadcasts its own
 state, computes its own Voronoi cell from the neighbour states it has received, and publishes
-``wheel_torques`` and a CoverageStatus. All the algorithm is in :mod:`agent_core`.
+its command (``wheel_torques``, or with ``command_interface: velocity`` the desired
+velocities on ``cmd_vel``, geometry_msgs/TwistStamped) and a CoverageStatus.
+All the algorithm is in :mod:`agent_core`.
 
 Lockstep: after its odometry for tick k the agent waits (at most ``neighbour_timeout`` wall
 seconds) for the tick-k states of every robot it expects, so it sees what the reference
@@ -18,14 +20,19 @@ import sys
 import time
 
 from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
-from geometry_msgs.msg import Point, Point32
+from geometry_msgs.msg import Point, Point32, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from coverage_agents.agent_core import AgentCore, RobotState, StepResult
-from coverage_agents.config import AGENT_PARAMETERS, READ_ONLY, agent_config
+from coverage_agents.config import (
+    AGENT_PARAMETERS,
+    COMMAND_TOPICS,
+    READ_ONLY,
+    agent_config,
+)
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
     FIRST_TICK_TIMEOUT,
@@ -113,7 +120,12 @@ class CoverageAgent(Node):
         self.rejected = 0
         self.last_warning: dict[str, float] = {}
         self.exit_code: int | None = None   # set: run_node ends the process with it
-        self.torque_pub = self.create_publisher(WheelTorques, 'wheel_torques', RELIABLE)
+        # The command: wheel torques, or for a velocity-commanded robot (v_d, w_d) on cmd_vel
+        # (diff_drive_controller's default topic in Jazzy).
+        self.command_pub = self.create_publisher(
+            *((TwistStamped, COMMAND_TOPICS['velocity'])
+              if self.config.command_interface == 'velocity'
+              else (WheelTorques, COMMAND_TOPICS['torque'])), RELIABLE)
         self.state_pub = self.create_publisher(AgentState, AGENT_STATES_TOPIC,
                                               STREAM_LATCHED)
         self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, RELIABLE)
@@ -343,18 +355,29 @@ class CoverageAgent(Node):
         self.publish(own, tick, result, interval)
 
     def publish(self, own: RobotState, tick: int, result: StepResult, interval: float) -> None:
-        """Send the torques and the diagnostics of a step (``interval`` [s]: the measured
+        """Send the command and the diagnostics of a step (``interval`` [s]: the measured
         time since the previous odometry, inf for the first).
         """
         stamp = to_time(own.stamp)
-        cmd = WheelTorques()
-        cmd.header.stamp = stamp
-        cmd.header.frame_id = f'{self.name}/base_link'
-        cmd.right, cmd.left = result.tau_right, result.tau_left
-        if not (math.isfinite(cmd.right) and math.isfinite(cmd.left)):
-            self.get_logger().error(f'tick {tick}: non-finite torque; sending zero')
-            cmd.right = cmd.left = 0.0
-        self.torque_pub.publish(cmd)
+        if self.config.command_interface == 'velocity':
+            twist = TwistStamped()
+            twist.header.stamp = stamp
+            twist.header.frame_id = f'{self.name}/base_link'
+            twist.twist.linear.x, twist.twist.angular.z = result.command.v, result.command.w
+            if not (math.isfinite(result.command.v) and math.isfinite(result.command.w)):
+                self.get_logger().error(f'tick {tick}: non-finite velocity command; sending '
+                                        f'zero')
+                twist.twist.linear.x = twist.twist.angular.z = 0.0
+            self.command_pub.publish(twist)
+        else:
+            cmd = WheelTorques()
+            cmd.header.stamp = stamp
+            cmd.header.frame_id = f'{self.name}/base_link'
+            cmd.right, cmd.left = result.tau_right, result.tau_left
+            if not (math.isfinite(cmd.right) and math.isfinite(cmd.left)):
+                self.get_logger().error(f'tick {tick}: non-finite torque; sending zero')
+                cmd.right = cmd.left = 0.0
+            self.command_pub.publish(cmd)
         if self.state_after_step is not None:
             self.state_pub.publish(self.state_after_step)
             self.state_after_step = None

@@ -32,6 +32,10 @@ AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
     'k_v': (3.0, 'Linear gain k_v of (18) [1/s], > 0.'),
     'k_w': (6.0, 'Angular gain k_w of (19) [1/s], > 0.'),
     'k_torque': (10.0, 'Velocity tracking gain K of (41) [1/s], > 0.'),
+    'command_interface': ('torque', 'What the robot takes: torque (the computed torque (41) '
+                                    'on wheel_torques) or velocity (v_d, w_d of the kinematic '
+                                    'law after avoidance and limits, as '
+                                    'geometry_msgs/TwistStamped on cmd_vel).'),
     'heading_feedforward': (False, 'Add the finite-difference d(theta_d)/dt of Remark 1.'),
     'avoidance': ('none', "Collision avoidance: none, potential (the paper's (26)-(32), with "
                           'the domain edges as obstacles) or barrier (safety filter on v, '
@@ -81,7 +85,7 @@ AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
 READ_ONLY = {'robot_id', 'frame_id', 'radius', 'control_rate', 'domain_vertices',
              'density_type', 'density_normalization', 'density_offset', 'density_weights',
              'density_means', 'density_sigmas', 'density_covariances', 'integration_method',
-             'avoidance', 'avoidance_step', 'velocity_reference'}
+             'avoidance', 'avoidance_step', 'velocity_reference', 'command_interface'}
 
 
 @dataclass(frozen=True)
@@ -95,6 +99,7 @@ class AgentConfig:
     k_v: float
     k_w: float
     k_torque: float
+    command_interface: str
     heading_feedforward: bool
     avoidance: str
     avoidance_step: str
@@ -123,6 +128,18 @@ class AgentConfig:
     def period(self) -> float:
         """Control period [s]."""
         return 1.0 / self.control_rate
+
+
+#: What a robot takes as its command, and the topic (in its namespace) it takes it on.
+COMMAND_INTERFACES = ('torque', 'velocity')
+COMMAND_TOPICS = {'torque': 'wheel_torques', 'velocity': 'cmd_vel'}
+
+
+def command_topic(robot_id: int, interface: str) -> str:
+    """The absolute command topic of robot ``robot_id``: /robot_<id>/wheel_torques
+    (coverage_msgs/WheelTorques) or /robot_<id>/cmd_vel (geometry_msgs/TwistStamped).
+    """
+    return f'/robot_{robot_id}/{COMMAND_TOPICS[interface]}'
 
 
 #: The avoidance modes; a scenario's true/false mean potential/none.
@@ -294,6 +311,7 @@ def agent_config(params: Mapping[str, Any]) -> AgentConfig:
     return AgentConfig(
         robot_id=robot_id, frame_id=p['frame_id'], radius=radius, model=model,
         k_v=_positive(p, 'k_v'), k_w=_positive(p, 'k_w'), k_torque=_positive(p, 'k_torque'),
+        command_interface=_choice(p, 'command_interface', COMMAND_INTERFACES),
         heading_feedforward=p['heading_feedforward'], avoidance=avoidance_mode(p['avoidance']),
         avoidance_step=_choice(p, 'avoidance_step', ('implicit', 'explicit')),
         barrier_gain=_positive(p, 'barrier_gain'),

@@ -18,6 +18,7 @@ import yaml
 from numpy.typing import NDArray
 from rosbags.rosbag2 import Reader
 
+from coverage_agents.config import command_topic
 from coverage_agents.ros_math import from_stamp, quaternion_to_yaw
 from coverage_agents.validation import StateBounds, state_problem
 from coverage_sim.bagtypes import coverage_typestore
@@ -43,8 +44,10 @@ class BagError(ValueError):
 
 @dataclass(frozen=True)
 class RunData:
-    """What a bag holds, per tick: t (T,), states (T, n, 5) of x, y, theta, v, w, torques
-    (T, n, 2) (NaN where none was recorded), and the scenario.
+    """What a bag holds, per tick: t (T,), states (T, n, 5) of x, y, theta, v, w, the
+    commands (T, n, 2) (NaN where none was recorded): ``torques`` (right, left) [N m] of
+    torque-commanded robots, or ``velocity_commands`` (v [m/s], w [rad/s]) of
+    velocity-commanded ones (the other array all NaN), and the scenario.
     """
 
     scenario: Scenario
@@ -58,6 +61,7 @@ class RunData:
     rejected: dict[str, dict[str, int]] = field(default_factory=dict)
     #: the simulator's last status (counts of what it published, lateness, ...), if any
     sim_status: dict[str, Any] = field(default_factory=dict)
+    velocity_commands: NDArray[np.float64] | None = None
 
 
 def bag_messages(path: Path, topics: set[str] | None = None
@@ -139,8 +143,10 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None) -> RunDa
         raise BagError(f'{path}: missing topics {missing}')
     rate = scenario.control_rate
     odom: dict[tuple[int, int], tuple[float, ...]] = {}
-    torques: dict[tuple[int, int], tuple[float, float]] = {}
-    wanted = {f'/robot_{i}/{kind}' for i in range(n) for kind in ('odom', 'wheel_torques')}
+    commands: dict[tuple[int, int], tuple[float, float]] = {}
+    interface = scenario.command_interface
+    wanted = {f'/robot_{i}/odom' for i in range(n)} | \
+        {command_topic(i, interface) for i in range(n)}
     messages, _, _ = bag_messages(path, wanted | {SIM_STATUS_TOPIC})
     dropped_at: dict[int, list[int]] = {}
     check = SampleCheck(scenario)
@@ -162,9 +168,10 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None) -> RunDa
             if sample is not None:
                 check.keep(topic, odom, (sample[0], i), sample[1])
         else:
-            torque = check.torques(topic, i, msg)
-            if torque is not None:
-                check.keep(topic, torques, (torque[0], i), torque[1])
+            command = check.torques(topic, i, msg) if interface == 'torque' else \
+                check.velocities(topic, i, msg)
+            if command is not None:
+                check.keep(topic, commands, (command[0], i), command[1])
     if not odom:
         raise BagError(f'{path}: no odometry recorded')
     ticks = sorted({k for k, _ in odom})
@@ -173,14 +180,16 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None) -> RunDa
         warnings.append(f"{path}: {len(ticks) - len(complete)} tick(s) without every robot's "
                         f'odometry left out')
     states = np.array([[odom[(k, i)] for i in range(n)] for k in complete])
-    tq = np.array([[torques.get((k, i), (math.nan, math.nan)) for i in range(n)]
-                   for k in complete])
+    cmd = np.array([[commands.get((k, i), (math.nan, math.nan)) for i in range(n)]
+                    for k in complete])
+    nan = np.full_like(cmd, math.nan)
+    tq, vel = (cmd, None) if interface == 'torque' else (nan, cmd)
     live = np.ones((len(complete), n), dtype=bool)
     for row, k in enumerate(complete):
         live[row, dropped_at.get(k, [])] = False
     return RunData(scenario=scenario, t=np.array(complete) / rate, states=states, torques=tq,
                    topic_counts=counts, warnings=warnings, live=live, rejected=check.rejected,
-                   sim_status=last_status)
+                   sim_status=last_status, velocity_commands=vel)
 
 
 class SampleCheck:
@@ -233,14 +242,30 @@ class SampleCheck:
 
     def torques(self, topic: str, robot: int, msg: Any) -> tuple[int, tuple[float, float]] | None:
         """(tick, (right, left)) of a trusted torque sample, else None (counted)."""
-        if not (math.isfinite(msg.right) and math.isfinite(msg.left)):
+        return self.command(topic, robot, msg, (msg.right, msg.left), (msg.right, msg.left))
+
+    def velocities(self, topic: str, robot: int,
+                   msg: Any) -> tuple[int, tuple[float, float]] | None:
+        """(tick, (v, w)) of a trusted velocity command (geometry_msgs/TwistStamped), else
+        None (counted).
+        """
+        lin, ang = msg.twist.linear, msg.twist.angular
+        return self.command(topic, robot, msg, (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z),
+                            (lin.x, ang.z))
+
+    def command(self, topic: str, robot: int, msg: Any, values: tuple[float, ...],
+                kept: tuple[float, float]) -> tuple[int, tuple[float, float]] | None:
+        """(tick, kept) of a command whose ``values`` are finite, in the robot's base frame,
+        stamped at a tick; else None (counted).
+        """
+        if not all(math.isfinite(c) for c in values):
             self.reject(topic, 'non-finite')
             return None
         if msg.header.frame_id != f'robot_{robot}/base_link':
             self.reject(topic, 'wrong frame')
             return None
         k = self.tick(topic, msg.header.stamp)
-        return None if k is None else (k, (msg.right, msg.left))
+        return None if k is None else (k, kept)
 
     def keep(self, topic: str, table: dict[tuple[int, int], Any], key: tuple[int, int],
              value: Any) -> None:
@@ -348,7 +373,7 @@ def message_counts(data: RunData) -> dict[str, dict[str, int | None]]:
     """Per recorded topic: messages in the bag, and how many the graph published when that
     is known (``expected``; None where it is not), from the simulator's count of published
     ticks: one /clock, sim_status and odometry per robot each; in lockstep with no robot
-    dropped, also one state, status and torque command per robot each.
+    dropped, also one state, status and command per robot each.
     """
     n = data.scenario.n_robots
     ticks = data.sim_status.get('published_ticks')
@@ -357,7 +382,8 @@ def message_counts(data: RunData) -> dict[str, dict[str, int | None]]:
     expected: dict[str, int | None] = {'/clock': ticks, SIM_STATUS_TOPIC: ticks}
     for i in range(n):
         expected[f'/robot_{i}/odom'] = ticks
-        expected[f'/robot_{i}/wheel_torques'] = ticks if lockstep_whole else None
+        expected[command_topic(i, data.scenario.command_interface)] = \
+            ticks if lockstep_whole else None
     per_team = ticks * n if ticks is not None and lockstep_whole else None
     expected['/coverage/agent_states'] = per_team
     expected['/coverage/status'] = per_team

@@ -3,7 +3,7 @@
 (a) initial configuration, (b) the density phi, (c) trajectories with the final configuration,
 the final Voronoi cells, centroids (blue x) and density centres (red o), (d) MSE of the
 positions to their current centroids; plus H(t), the minimum pairwise distance against 2r, and
-each robot's wheel torques and velocities.
+each robot's commands (wheel torques or velocities) and velocities.
 """
 
 from __future__ import annotations
@@ -155,14 +155,21 @@ def write_figures(data: RunData, metrics: Metrics, out: Path) -> list[Path]:
     save(fig, 'min_distance.png')
 
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
-    labels = (('tau_R [N m]', data.torques[:, :, 0]), ('tau_L [N m]', data.torques[:, :, 1]),
-              ('v [m/s]', data.states[:, :, 3]), ('w [rad/s]', data.states[:, :, 4]))
+    if data.velocity_commands is None:
+        commands = (('tau_R [N m]', data.torques[:, :, 0]),
+                    ('tau_L [N m]', data.torques[:, :, 1]))
+        title = 'wheel torques and body velocities, one line per robot'
+    else:
+        commands = (('commanded v [m/s]', data.velocity_commands[:, :, 0]),
+                    ('commanded w [rad/s]', data.velocity_commands[:, :, 1]))
+        title = 'velocity commands and body velocities, one line per robot'
+    labels = (*commands, ('v [m/s]', data.states[:, :, 3]), ('w [rad/s]', data.states[:, :, 4]))
     for ax, (label, series) in zip(axes.ravel(), labels):
         ax.plot(data.t, series, lw=0.6)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     for ax in axes[1]:
         ax.set_xlabel('t [s]')
-    fig.suptitle('wheel torques and body velocities, one line per robot')
+    fig.suptitle(title)
     save(fig, 'torques_velocities.png')
     return paths

@@ -1,14 +1,16 @@
 """The simulated robots: differential-drive dynamics (8) integrated with RK4.
 
 State per robot: (x, y, theta, v, w) with the pose in the world frame and (v, w) the body
-velocities; input: wheel torques (tau_R, tau_L) held constant over a control tick
-(zero-order hold) and integrated in ``substeps`` RK4 steps.
+velocities. Input, held constant over a control tick (zero-order hold) and integrated in
+``substeps`` RK4 steps: wheel torques (tau_R, tau_L) (:meth:`Plant.step`), or for
+velocity-commanded robots (a robot driver's own velocity loop, as diff_drive_controller)
+the commanded body velocities (:meth:`Plant.follow`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -61,13 +63,45 @@ class Plant:
         wrench = np.array([m.wrench(float(right), float(left))
                            for m, (right, left) in zip(self.models, tau)])
         force, torque = wrench[:, 0], wrench[:, 1]
+        self._integrate(self.state, lambda s: derivative(s, force, torque, self.models), dt,
+                        active)
+
+    def follow(self, velocities: NDArray[np.float64], dt: float, time_constant: float = 0.0,
+               active: NDArray[np.bool_] | None = None) -> None:
+        """Integrate over ``dt`` [s] with the (n, 2) commanded body velocities (v [m/s],
+        w [rad/s]) held constant: each robot's velocities follow the command as a first-order
+        lag, dv/dt = (v_c - v) / T with T = ``time_constant`` [s], or ideally (T = 0: they are
+        the command from the start of the tick). Friction is the velocity loop's to
+        overcome; the mass and inertia do not enter. Robots not ``active`` keep their state.
+        """
+        command = np.asarray(velocities, dtype=float).reshape(-1, 2)
+        start = self.state.copy()
+        if time_constant <= 0.0:
+            start[:, 3:5] = command
+
+        def rate(s: NDArray[np.float64]) -> NDArray[np.float64]:
+            out = np.empty_like(s)
+            out[:, 0] = s[:, 3] * np.cos(s[:, 2])
+            out[:, 1] = s[:, 3] * np.sin(s[:, 2])
+            out[:, 2] = s[:, 4]
+            out[:, 3:5] = (command - s[:, 3:5]) / time_constant if time_constant > 0.0 else 0.0
+            return out
+
+        self._integrate(start, rate, dt, active)
+
+    def _integrate(self, start: NDArray[np.float64],
+                   rate: Callable[[NDArray[np.float64]], NDArray[np.float64]], dt: float,
+                   active: NDArray[np.bool_] | None) -> None:
+        """``substeps`` RK4 steps of ds/dt = rate(s) from ``start`` over ``dt``; headings
+        wrapped; robots not ``active`` keep their state.
+        """
         h = dt / self.substeps
-        s = self.state
+        s = start
         for _ in range(self.substeps):
-            k1 = derivative(s, force, torque, self.models)
-            k2 = derivative(s + 0.5 * h * k1, force, torque, self.models)
-            k3 = derivative(s + 0.5 * h * k2, force, torque, self.models)
-            k4 = derivative(s + h * k3, force, torque, self.models)
+            k1 = rate(s)
+            k2 = rate(s + 0.5 * h * k1)
+            k3 = rate(s + 0.5 * h * k2)
+            k4 = rate(s + h * k3)
             s = s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         s[:, 2] = [wrap_angle(float(a)) for a in s[:, 2]]
         if active is not None:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from coverage_msgs.msg import AgentState, CoverageStatus, SimStatus, WheelTorques
+from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
@@ -26,6 +27,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
+from coverage_agents.config import COMMAND_INTERFACES, command_topic
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
     LATCHED,
@@ -47,13 +49,17 @@ PARAMETERS = {
     'robot_count': (1, 'Number of robots whose topics are recorded.'),
     'output': ('', 'rosbag2 directory to create (must not exist).'),
     'scenario_file': ('', 'Scenario YAML stored in the bag (optional).'),
+    'command_interface': ('torque', 'What the robots take, so which command topics to '
+                                    'record: torque (wheel_torques) or velocity (cmd_vel).'),
     'flush_period': (1.0, 'Wall seconds between flushes to disk: at most this much is lost if '
                           'the recorder is killed (SIGKILL); 0 flushes only per 1 MiB chunk.'),
 }
 
 
-def topic_list(n: int) -> list[tuple[str, Any, str, QoSProfile]]:
-    """(topic, rclpy type, ROS type name, QoS) of every recorded topic."""
+def topic_list(n: int, interface: str = 'torque') -> list[tuple[str, Any, str, QoSProfile]]:
+    """(topic, rclpy type, ROS type name, QoS) of every recorded topic; the robots' commands
+    are those of their ``interface`` (wheel_torques or cmd_vel).
+    """
     topics = [('/clock', Clock, 'rosgraph_msgs/msg/Clock',
                QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)),
               (AGENT_STATES_TOPIC, AgentState, 'coverage_msgs/msg/AgentState', STATES_QOS),
@@ -62,8 +68,12 @@ def topic_list(n: int) -> list[tuple[str, Any, str, QoSProfile]]:
               (MARKERS_TOPIC, MarkerArray, 'visualization_msgs/msg/MarkerArray', RELIABLE)]
     for i in range(n):
         topics.append((f'/{robot_name(i)}/odom', Odometry, 'nav_msgs/msg/Odometry', RELIABLE))
-        topics.append((f'/{robot_name(i)}/wheel_torques', WheelTorques,
-                       'coverage_msgs/msg/WheelTorques', RELIABLE))
+        if interface == 'velocity':
+            topics.append((command_topic(i, interface), TwistStamped,
+                           'geometry_msgs/msg/TwistStamped', RELIABLE))
+        else:
+            topics.append((command_topic(i, interface), WheelTorques,
+                           'coverage_msgs/msg/WheelTorques', RELIABLE))
     return topics
 
 
@@ -96,7 +106,11 @@ class Recorder(Node):
         self.ready_timer = self.create_timer(0.05, self.check_ready,
                                              clock=RclClock(clock_type=ClockType.STEADY_TIME))
         self.subscriptions_by_topic: dict[str, Any] = {}
-        for topic, msg_type, type_name, qos in topic_list(self.robot_count):
+        self.interface = str(p['command_interface'])
+        if self.interface not in COMMAND_INTERFACES:
+            raise ValueError(f'command_interface must be one of {COMMAND_INTERFACES}, got '
+                             f'{self.interface!r}')
+        for topic, msg_type, type_name, qos in topic_list(self.robot_count, self.interface):
             conn = self.writer.add_connection(topic, type_name, typestore=store)
             self.subscriptions_by_topic[topic] = self.create_subscription(
                 msg_type, topic, lambda data, c=conn: self.on_message(c, data), qos, raw=True)
@@ -113,7 +127,7 @@ class Recorder(Node):
         n = self.robot_count
         subs = self.subscriptions_by_topic
         if subs[AGENT_STATES_TOPIC].get_publisher_count() < n or not all(
-                subs[f'/{robot_name(i)}/wheel_torques'].get_publisher_count() >= 1
+                subs[command_topic(i, self.interface)].get_publisher_count() >= 1
                 for i in range(n)):
             return
         self.ready = True

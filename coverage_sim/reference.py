@@ -3,7 +3,9 @@
 Every tick k (t_k = k / control_rate) each agent sees its own state and the states of all
 others at t_k (the information timing of the lockstep ROS graph; headings as they arrive
 through the odometry quaternion), runs
-:meth:`AgentCore.step`, and the plant integrates the torques over the tick (zero-order hold).
+:meth:`AgentCore.step`, and the plant integrates its command over the tick (zero-order hold):
+the wheel torques, or with the scenario's velocity interface the desired velocities through
+the robots' velocity response (:meth:`Plant.follow`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coverage_agents.agent_core import AgentCore, RobotState
-from coverage_agents.dynamics import DriveModel
 from coverage_agents.ros_math import observed_yaw
 from coverage_sim.metrics import ContactCounter, coverage_frame
 from coverage_sim.plant import Plant
@@ -27,7 +28,8 @@ class ReferenceResult:
 
     t: NDArray[np.float64]          # (T+1,) [s]
     states: NDArray[np.float64]     # (T+1, n, 5): x, y, theta, v, w
-    torques: NDArray[np.float64]    # (T, n, 2): right, left [N m]
+    torques: NDArray[np.float64]    # (T, n, 2): right, left [N m] (0: velocity interface)
+    commands: NDArray[np.float64]   # (T, n, 2): the desired v [m/s], w [rad/s] of each step
     H: NDArray[np.float64]          # (T+1,)
     mse: NDArray[np.float64]        # (T+1,) [m^2]
     min_distance: NDArray[np.float64]  # (T+1,) [m]
@@ -49,19 +51,20 @@ def simulate(scenario: Scenario, ticks: int | None = None, metrics_every: int = 
     Metrics (H, MSE, min distance) are computed every ``metrics_every`` ticks and held in
     between; collisions are counted at every tick. ``kinematic`` replaces the dynamics by
     perfect velocity tracking (Assumption 4): each tick the robots move with the desired
-    velocities of the kinematic law, held over the tick (torques are then reported as 0).
+    velocities of the kinematic law, held over the tick (torques are then reported as 0), as
+    velocity-commanded robots with a zero time constant do.
     """
     n = scenario.n_robots
     ticks = scenario.ticks if ticks is None else ticks
     dt = scenario.period
     agents = [AgentCore(scenario.agent(i)) for i in range(n)]
-    model = scenario.plant
-    if kinematic:  # no friction, so the held velocities stay exactly constant over a tick
-        model = DriveModel(model.mass, model.inertia, model.wheel_radius, model.half_wheelbase)
-    plant = Plant([model] * n, initial_state(scenario), scenario.substeps)
+    velocity = kinematic or scenario.command_interface == 'velocity'
+    lag = 0.0 if kinematic else scenario.velocity_time_constant
+    plant = Plant([scenario.plant] * n, initial_state(scenario), scenario.substeps)
     counter = ContactCounter(np.full(n, scenario.radius), scenario.domain)
     states = np.empty((ticks + 1, n, 5))
     torques = np.empty((ticks, n, 2))
+    commands = np.empty((ticks, n, 2))
     hs = np.empty(ticks + 1)
     mses = np.empty(ticks + 1)
     dmin = np.empty(ticks + 1)
@@ -79,18 +82,18 @@ def simulate(scenario: Scenario, ticks: int | None = None, metrics_every: int = 
         robots = [RobotState(i, float(s[i, 0]), float(s[i, 1]), observed_yaw(float(s[i, 2])),
                              float(s[i, 3]), float(s[i, 4]), radius=scenario.radius, stamp=t)
                   for i in range(n)]
-        commands = np.empty((n, 2))
         for i, agent in enumerate(agents):
             res = agent.step(robots[i], robots, t)
             torques[k, i] = (res.tau_right, res.tau_left)
-            commands[i] = (res.command.v, res.command.w)
-        if kinematic:
-            plant.state[:, 3:5] = commands
+            commands[k, i] = (res.command.v, res.command.w)
+        if velocity:
             torques[k] = 0.0
-        plant.step(torques[k], dt)
+            plant.follow(commands[k], dt, lag)
+        else:
+            plant.step(torques[k], dt)
     assert frame is not None
     return ReferenceResult(t=np.arange(ticks + 1, dtype=np.float64) * dt, states=states,
-                           torques=torques, H=hs,
+                           torques=torques, commands=commands, H=hs,
                            mse=mses, min_distance=dmin, collisions=counter.collisions,
                            boundary_exits=counter.boundary_exits,
                            max_error_final=float(frame.errors.max()))

@@ -45,9 +45,13 @@ def reference_run(scenario: Scenario) -> RunData:
     from coverage_sim.reference import simulate
     res = simulate(scenario, metrics_every=10 ** 9)   # metrics come from compute_metrics
     n = scenario.n_robots
-    torques = np.concatenate([res.torques, np.full((1, n, 2), math.nan)])
-    return RunData(scenario=scenario, t=res.t, states=res.states, torques=torques,
-                   topic_counts={}, warnings=[])
+    pad = np.full((1, n, 2), math.nan)
+    if scenario.command_interface == 'velocity':
+        return RunData(scenario=scenario, t=res.t, states=res.states,
+                       torques=np.full((len(res.t), n, 2), math.nan), topic_counts={},
+                       warnings=[], velocity_commands=np.concatenate([res.commands, pad]))
+    return RunData(scenario=scenario, t=res.t, states=res.states,
+                   torques=np.concatenate([res.torques, pad]), topic_counts={}, warnings=[])
 
 
 @dataclass

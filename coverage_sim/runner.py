@@ -207,6 +207,8 @@ def node_commands(scenario: Scenario, out: Path, paths: dict[str, Path],
     """
     n = scenario.n_robots
     rec = ['-p', f'output:={out / "bag"}', '-p', f'robot_count:={n}']
+    if scenario.command_interface != 'torque':
+        rec += ['-p', f'command_interface:={scenario.command_interface}']
     if scenario_in_bag:
         rec += ['-p', f'scenario_file:={out / "scenario.yaml"}']
     commands = [NodeCommand('recorder', 'recorder', RECORDER_MODULE, 'recorder',
@@ -255,6 +257,7 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
         if isinstance(value, list):
             agent[key] = [float(v) for v in value]
     plant = scenario.plant
+    bounds = scenario.agent(0).bounds
     sim = {
         'robot_count': n, 'radius': scenario.radius, 'mass': plant.mass,
         'inertia': plant.inertia, 'wheel_radius': plant.wheel_radius,
@@ -268,6 +271,12 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
         'realtime_factor': scenario.realtime_factor,
         'command_timeout': scenario.command_timeout,
         'max_catchup_ticks': scenario.max_catchup_ticks,
+        'command_interface': scenario.command_interface,
+        'velocity_time_constant': scenario.velocity_time_constant,
+        # Commands beyond the robots' limits are rejected; without limits, beyond what a
+        # robot's state can be (the agents' accepted bounds).
+        'velocity_limits': [min(scenario.velocity_limits[0], bounds.max_speed),
+                            min(scenario.velocity_limits[1], bounds.max_yaw_rate)],
         'initial_poses': [float(v) for v in scenario.initial_poses.ravel()],
         'domain_vertices': [float(c) for v in scenario.domain.vertices for c in v],
     }

@@ -18,6 +18,7 @@ import yaml
 
 from coverage_agents.config import (
     AGENT_PARAMETERS,
+    COMMAND_INTERFACES,
     AgentConfig,
     agent_config,
     avoidance_mode,
@@ -40,11 +41,16 @@ NETWORK_KEYS = {'drop_probability', 'delay', 'seed'}
 ROBOTS_KEYS = {'count', 'initial_heading', 'positions', 'clearance'}
 ROBOT_KEYS = {'radius', 'mass', 'inertia', 'wheel_radius', 'half_wheelbase', 'friction_v',
               'friction_w'}
+#: How the robots are commanded (one interface for the whole team) and the limits of a
+#: velocity-commanded robot's driver.
+ROBOT_INTERFACE_KEYS = {'command_interface', 'velocity_time_constant', 'max_speed',
+                        'max_yaw_rate'}
 SIMULATOR_KEYS = {'mode', 'substeps', 'barrier_timeout', 'realtime_factor', 'startup_timeout',
                   'command_timeout', 'max_catchup_ticks'}
 MODES = ('lockstep', 'realtime')
 #: Agent parameters a scenario's controller section may not set (they come from elsewhere).
-_CONTROLLER_FORBIDDEN = {'robot_id', 'radius', 'control_rate', 'domain_vertices'} | {
+_CONTROLLER_FORBIDDEN = {'robot_id', 'radius', 'control_rate', 'domain_vertices',
+                         'command_interface'} | {
     k for k in AGENT_PARAMETERS if k.startswith('density_')}
 
 
@@ -72,6 +78,10 @@ class Scenario:
     command_timeout: float = 0.0        # [s] sim time, real time: older commands stop a robot
     #                                     (0: one control period)
     max_catchup_ticks: int = 5          # real time: ticks integrated per late wake-up at most
+    command_interface: str = 'torque'   # torque or velocity (robot.command_interface)
+    velocity_time_constant: float = 0.0  # [s] velocity robots' first-order lag (0: ideal)
+    velocity_limits: tuple[float, float] = (math.inf, math.inf)  # |v| [m/s], |w| [rad/s]
+    #                                     a velocity-commanded robot's driver accepts
 
     @property
     def n_robots(self) -> int:
@@ -202,7 +212,23 @@ def resolve(raw: dict[str, Any]) -> Scenario:
                             f'would be empty; move the components into domain.vertices')
 
     robot = raw.get('robot', {})
-    _check_keys(robot, ROBOT_KEYS, 'robot.')
+    _check_keys(robot, ROBOT_KEYS | ROBOT_INTERFACE_KEYS, 'robot.')
+    interface = robot.get('command_interface', 'torque')
+    if isinstance(interface, list):
+        raise ScenarioError(f'robot.command_interface must be one of {COMMAND_INTERFACES} for '
+                            f'the whole team (robots with different interfaces in one team '
+                            f'are not supported), got {interface!r}')
+    if interface not in COMMAND_INTERFACES:
+        raise ScenarioError(f'robot.command_interface must be one of {COMMAND_INTERFACES}, '
+                            f'got {interface!r}')
+    lag = _number(robot.get('velocity_time_constant', 0.0), 'robot.velocity_time_constant',
+                  minimum=0.0)
+    limit_v = _number(robot.get('max_speed', 0.0), 'robot.max_speed', minimum=0.0)
+    limit_w = _number(robot.get('max_yaw_rate', 0.0), 'robot.max_yaw_rate', minimum=0.0)
+    if interface == 'torque':
+        for key in sorted(set(robot) & (ROBOT_INTERFACE_KEYS - {'command_interface'})):
+            raise ScenarioError(f'robot.{key} is for velocity-commanded robots; this team is '
+                                f'torque-commanded (robot.command_interface)')
     defaults = {'radius': 0.08, 'mass': 1.0, 'inertia': 0.5, 'wheel_radius': 0.03,
                 'half_wheelbase': 0.0, 'friction_v': 0.0, 'friction_w': 0.0}
     rp = {k: _number(robot.get(k, d), f'robot.{k}',
@@ -222,6 +248,19 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     except ValueError as exc:
         raise ScenarioError(f'controller.{exc}') from None
     params['control_rate'] = rate
+    params['command_interface'] = interface
+    limits = (math.inf, math.inf)
+    if interface == 'velocity':
+        # The agents clamp their commands to what the robots' drivers accept.
+        for key, limit, robot_key in (('v_max', limit_v, 'max_speed'),
+                                      ('w_max', limit_w, 'max_yaw_rate')):
+            wanted = params.get(key, 0.0)
+            if limit > 0.0 and isinstance(wanted, (int, float)) and wanted > limit:
+                raise ScenarioError(f'controller.{key} = {wanted} exceeds robot.{robot_key} = '
+                                    f'{limit}: the robots would reject the commands')
+            if limit > 0.0 and not wanted:
+                params[key] = limit
+        limits = (limit_v or math.inf, limit_w or math.inf)
     params['domain_vertices'] = [float(c) for v in domain.vertices for c in v]
     params.update(density_params_from_config(density_cfg))
     try:
@@ -297,7 +336,8 @@ def resolve(raw: dict[str, Any]) -> Scenario:
                     initial_poses=poses, agent_parameters=params, mode=mode, substeps=substeps,
                     barrier_timeout=barrier_timeout, startup_timeout=startup,
                     realtime_factor=rtf, network=network, command_timeout=command_timeout,
-                    max_catchup_ticks=catchup)
+                    max_catchup_ticks=catchup, command_interface=interface,
+                    velocity_time_constant=lag, velocity_limits=limits)
 
 
 def random_safe_positions(domain: ConvexDomain, count: int, radius: float, clearance: float,

@@ -1,14 +1,16 @@
 """The simulator node: the robots' plant, the clock, odometry, and the tick barrier.
 
-Callbacks only store the latest torques; the plant is integrated tick by tick:
+Callbacks only store the latest command (wheel torques, or with ``command_interface:
+velocity`` a geometry_msgs/TwistStamped on cmd_vel that each robot's velocity loop follows,
+see :meth:`Plant.follow`); the plant is integrated tick by tick:
 
 * lockstep (default): publish /clock and every /robot_<i>/odom for tick k, wait until every
-  live robot's torques stamped t_k have arrived (at most ``barrier_timeout`` wall seconds; a
+  live robot's command stamped t_k has arrived (at most ``barrier_timeout`` wall seconds; a
   silent robot is dropped from the barrier with a warning and stays where it stopped), then
   integrate the tick. Results do not depend on machine load.
 * realtime: the plant follows the wall clock, as real robots do. A timer wakes once per
   period and integrates every tick that is due by the wall clock (more than one when the
-  process was late, at most ``max_catchup_ticks``), each with the latest torques held, then
+  process was late, at most ``max_catchup_ticks``), each with the latest commands held, then
   publishes the odometry of the newest tick. A robot whose latest command answers odometry
   older than ``command_timeout`` (sim seconds) is stopped (v = w = 0, as a robot driver's
   command timeout does) until a fresh command comes; one silent for ``barrier_timeout`` wall
@@ -32,6 +34,7 @@ import time
 import numpy as np
 from builtin_interfaces.msg import Time
 from coverage_msgs.msg import SimStatus, WheelTorques
+from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -39,6 +42,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
+from coverage_agents.config import COMMAND_INTERFACES, command_topic
 from coverage_agents.dynamics import DriveModel
 from coverage_agents.geometry import ConvexDomain
 from coverage_agents.ros_common import (
@@ -91,6 +95,13 @@ PARAMETERS = {
     'frame_id': ('world', 'World frame of the odometry poses.'),
     'domain_vertices': ([0.0, 0.0, 2.0, 0.0, 2.0, 2.0, 0.0, 2.0], 'Domain, for boundary exits.'),
     'torque_limit_accepted': (1e3, 'Commands with |torque| above this [N m] are rejected.'),
+    'command_interface': ('torque', 'What the robots take: torque (coverage_msgs/WheelTorques '
+                                    'on wheel_torques) or velocity (geometry_msgs/TwistStamped '
+                                    'on cmd_vel, followed by the velocity loop of each robot).'),
+    'velocity_time_constant': (0.0, 'Velocity interface: first-order lag T [s] of (v, w) '
+                                    'toward the command; 0: ideal (the command at once).'),
+    'velocity_limits': ([10.0, 100.0], 'Velocity interface: commands with |v| above the first '
+                                       '[m/s] or |w| above the second [rad/s] are rejected.'),
     'command_timeout': (0.0, 'Realtime: a robot whose latest command answers odometry older '
                              'than this [s, sim time] is stopped until a fresh one comes; 0: '
                              'one control period (a command two ticks old would close the '
@@ -141,6 +152,17 @@ class Simulator(Node):
         self.duration = float(p['duration'])
         self.frame_id = p['frame_id']
         self.torque_limit = float(p['torque_limit_accepted'])
+        self.interface = p['command_interface']
+        if self.interface not in COMMAND_INTERFACES:
+            raise ValueError(f'command_interface must be one of {COMMAND_INTERFACES}, got '
+                             f'{self.interface!r}')
+        self.lag = float(p['velocity_time_constant'])
+        if not (math.isfinite(self.lag) and self.lag >= 0.0):
+            raise ValueError(f'velocity_time_constant must be >= 0, got {self.lag}')
+        limits = [float(v) for v in p['velocity_limits']]
+        if len(limits) != 2 or not all(math.isfinite(v) and v > 0.0 for v in limits):
+            raise ValueError(f'velocity_limits must be [|v| m/s, |w| rad/s] > 0, got {limits}')
+        self.velocity_limits = (limits[0], limits[1])
         self.command_timeout = float(p['command_timeout']) or self.dt
         if not (math.isfinite(self.command_timeout) and self.command_timeout > 0):
             raise ValueError(f'command_timeout must be >= 0, got {p["command_timeout"]}')
@@ -158,7 +180,7 @@ class Simulator(Node):
         self.published_ticks: set[int] = set()              # ticks whose odometry went out
         self.counter = ContactCounter(np.full(n, radius), self.domain)
         self.tick = 0
-        self.torques = np.zeros((n, 2))
+        self.commands = np.zeros((n, 2))   # torques (right, left) or velocities (v, w) held
         self.received: dict[int, float] = {}        # robot -> wall time of its last command
         self.arrived: set[int] = set()              # robots whose tick-k command is in
         self.live = np.ones(n, dtype=bool)
@@ -183,10 +205,16 @@ class Simulator(Node):
         self.odom_pubs = [self.create_publisher(Odometry, f'/{robot_name(i)}/odom', RELIABLE)
                           for i in range(n)]
         self.status_pub = self.create_publisher(SimStatus, SIM_STATUS_TOPIC, STREAM_LATCHED)
-        self.torque_subs = [
-            self.create_subscription(WheelTorques, f'/{robot_name(i)}/wheel_torques',
-                                     lambda msg, i=i: self.on_torques(i, msg), RELIABLE)
-            for i in range(n)]
+        if self.interface == 'torque':
+            self.command_subs = [
+                self.create_subscription(WheelTorques, command_topic(i, 'torque'),
+                                         lambda msg, i=i: self.on_torques(i, msg), RELIABLE)
+                for i in range(n)]
+        else:
+            self.command_subs = [
+                self.create_subscription(TwistStamped, command_topic(i, 'velocity'),
+                                         lambda msg, i=i: self.on_velocity(i, msg), RELIABLE)
+                for i in range(n)]
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == 'lockstep':
             # Start-up polling, then a barrier deadline timer reset at every tick: no idle
@@ -202,14 +230,35 @@ class Simulator(Node):
 
     # -- input ------------------------------------------------------------------------------
     def on_torques(self, i: int, msg: WheelTorques) -> None:
-        """Store a robot's command (validated); in lockstep, only the one for this tick."""
+        """A robot's wheel torques: validated, then held (:meth:`hold`)."""
         if not (math.isfinite(msg.right) and math.isfinite(msg.left)) or \
                 max(abs(msg.right), abs(msg.left)) > self.torque_limit:
-            self.rejected += 1
-            self.get_logger().warning(f'rejected torques of robot {i}: right={msg.right} '
-                                      f'left={msg.left}', throttle_duration_sec=2.0)
-            return
-        k = tick_of(from_time(msg.header.stamp), self.rate)
+            return self.reject_command(i, f'torques right={msg.right} left={msg.left}')
+        return self.hold(i, msg.header.stamp, msg.right, msg.left)
+
+    def on_velocity(self, i: int, msg: TwistStamped) -> None:
+        """A robot's velocity command: validated, then held (:meth:`hold`). Only v
+        (linear.x) and w (angular.z) are what a differential drive can do; the other
+        components are ignored, as diff_drive_controller does, but must be finite.
+        """
+        lin, ang = msg.twist.linear, msg.twist.angular
+        v, w = lin.x, ang.z
+        if not all(math.isfinite(c) for c in (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z)):
+            return self.reject_command(i, f'velocity command with a non-finite component '
+                                          f'(v={v}, w={w})')
+        if abs(v) > self.velocity_limits[0] or abs(w) > self.velocity_limits[1]:
+            return self.reject_command(i, f'velocity command v={v} m/s w={w} rad/s beyond '
+                                          f'the limits {list(self.velocity_limits)}')
+        return self.hold(i, msg.header.stamp, v, w)
+
+    def reject_command(self, i: int, what: str) -> None:
+        """Count and log (throttled) a command that never reaches the plant."""
+        self.rejected += 1
+        self.get_logger().warning(f'rejected {what} of robot {i}', throttle_duration_sec=2.0)
+
+    def hold(self, i: int, stamp: Time, first: float, second: float) -> None:
+        """Hold a robot's valid command; in lockstep, only the one for this tick."""
+        k = tick_of(from_time(stamp), self.rate)
         now = time.monotonic()
         published = self.published_wall.get(k)
         if published is not None:
@@ -219,7 +268,7 @@ class Simulator(Node):
             return  # a late answer to a tick already integrated, or not yet asked for
         if k > self.tick or k < self.command_tick[i]:
             return  # a tick not asked for yet, or older than the command held
-        self.torques[i] = (msg.right, msg.left)
+        self.commands[i] = (first, second)
         self.command_tick[i] = k
         self.received[i] = now
         if i in self.dropped:
@@ -236,7 +285,7 @@ class Simulator(Node):
 
     # -- lockstep -----------------------------------------------------------------------------
     def connected(self) -> bool:
-        """Every robot's agent subscribes to its odometry, publishes its torques and its state
+        """Every robot's agent subscribes to its odometry, publishes its commands and its state
         (and the recorder, if one is expected, subscribes to them all).
         """
         rec = 1 if self.expect_recorder else 0
@@ -252,8 +301,8 @@ class Simulator(Node):
         if self.status_pub.get_subscription_count() < self.status_subscribers:
             return False
         return all(self.odom_pubs[i].get_subscription_count() >= 1 + rec and
-                   self.torque_subs[i].get_publisher_count() >= 1 and
-                   self.count_subscribers(f'/{robot_name(i)}/wheel_torques') >= 1 + rec
+                   self.command_subs[i].get_publisher_count() >= 1 and
+                   self.count_subscribers(command_topic(i, self.interface)) >= 1 + rec
                    for i in range(self.n))
 
     def wait_for_start(self) -> bool:
@@ -294,7 +343,7 @@ class Simulator(Node):
         # tick already integrated is ignored by the tick check.
         if self.started and self.barrier_tick == self.tick:
             missing = [i for i in range(self.n) if self.live[i] and i not in self.arrived]
-            self.get_logger().warning(f'tick {self.tick}: no torques from robot(s) {missing} '
+            self.get_logger().warning(f'tick {self.tick}: no command from robot(s) {missing} '
                                       f'within {self.barrier_timeout} s; dropped from the '
                                       f'barrier, they stay where they are')
             for i in missing:
@@ -315,12 +364,15 @@ class Simulator(Node):
         self.publish_tick()
 
     def integrate(self) -> None:
-        """Integrate the plant over one tick with the held torques; dropped and stopped
+        """Integrate the plant over one tick with the held commands; dropped and stopped
         robots stand still.
         """
         moving = self.live & ~self.stopped
         self.plant.state[~moving, 3:5] = 0.0
-        self.plant.step(self.torques, self.dt, active=moving)
+        if self.interface == 'torque':
+            self.plant.step(self.commands, self.dt, active=moving)
+        else:
+            self.plant.follow(self.commands, self.dt, self.lag, active=moving)
         self.tick += 1
         self.arrived = set()
 

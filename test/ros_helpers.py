@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import signal
 import subprocess
@@ -37,6 +38,17 @@ def coverage(args: list[str], domain: int, timeout: float = 300.0) -> subprocess
     """Run the ``coverage`` CLI to completion in its own domain."""
     return subprocess.run([str(executable('coverage')), *args], env=ros_env(domain),
                           capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def coverage_run(tmp_path: Path, name: str, scenario: str, *args: str) -> tuple[Path, dict]:
+    """``coverage run SCENARIO --out tmp_path/name ARGS`` that must succeed; its output
+    directory and summary.
+    """
+    out = tmp_path / name
+    res = coverage(['run', scenario, '--out', str(out), '--no-progress', *args],
+                   private_domain())
+    assert res.returncode == 0, res.stdout + res.stderr
+    return out, json.loads((out / 'summary.json').read_text())
 
 
 def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:

@@ -138,7 +138,10 @@ def test_sigterm_to_the_recorder_loses_nothing(tmp_path):
     assert 'the recorder exited with code 0' in res.stderr
     assert (out / 'bag' / 'metadata.yaml').is_file()
     data = read_bag(out)
-    assert not data.warnings                        # closed cleanly: index and metadata
+    # Closed cleanly (index and metadata): no warning but that of the tick in flight when
+    # the signal came, which may have only some of its odometry.
+    in_flight = "1 tick(s) without every robot's odometry left out"
+    assert [w for w in data.warnings if in_flight not in w] == []
     counts = data.topic_counts
     # Everything received is in the bag; the signal can only split the tick in flight.
     assert all(abs(counts[f'/robot_{i}/odom'] - counts['/clock']) <= 1 for i in range(5))

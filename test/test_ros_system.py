@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
@@ -11,19 +9,14 @@ from coverage_sim.analysis import read_bag
 from coverage_sim.plant import pairwise_min_distance
 from coverage_sim.reference import simulate
 from coverage_sim.scenario import load_scenario
-from ros_helpers import ROOT, coverage, private_domain
+from ros_helpers import ROOT, coverage, coverage_run, private_domain
 
 pytestmark = pytest.mark.ros
 S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
 S3 = str(ROOT / 'config' / 'scenarios' / 's3_gaussian.yaml')
 
 
-def run(tmp_path, name, scenario, *args):
-    out = tmp_path / name
-    res = coverage(['run', scenario, '--out', str(out), '--no-progress', *args],
-                   private_domain())
-    assert res.returncode == 0, res.stdout + res.stderr
-    return out, json.loads((out / 'summary.json').read_text())
+run = coverage_run
 
 
 @pytest.fixture(scope='module')
