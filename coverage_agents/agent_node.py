@@ -112,6 +112,7 @@ class CoverageAgent(Node):
         self.awaiting: set[int] | None = None   # robots still awaited for the pending tick
         self.last_odom_stamp = -math.inf
         self.first_odom_stamp: float | None = None
+        self.first_odom_wall = math.inf
         # The states this agent published, by stamp: its own echoes, whenever they arrive,
         # are not another robot claiming its id (bounded: the last OWN_ECHO_TICKS ticks).
         self.own_published: collections.OrderedDict[float, tuple[float, float]] = \
@@ -196,6 +197,7 @@ class CoverageAgent(Node):
         self.last_odom_wall = time.monotonic()
         if self.first_odom_stamp is None:
             self.first_odom_stamp = stamp
+            self.first_odom_wall = self.last_odom_wall
         tick = tick_of(stamp, self.config.control_rate)
         problem = state_problem(self.config.bounds, own.x, own.y, own.theta, own.v, own.w)
         if problem:
@@ -222,8 +224,10 @@ class CoverageAgent(Node):
             self.state_pub.publish(state)
         else:
             self.state_after_step = state
-        wait = self.first_tick_timeout if stamp == self.first_odom_stamp else \
-            self.neighbour_timeout
+        # Lockstep: the first step waits longer (discovery may still be matching); real
+        # time never waits (try_step brakes until the team is heard).
+        wait = self.first_tick_timeout if stamp == self.first_odom_stamp and \
+            self.neighbour_timeout > 0 else self.neighbour_timeout
         self.pending = (own, tick, time.monotonic() + wait, interval)
         self.awaiting = None
         self.try_step()
@@ -347,6 +351,18 @@ class CoverageAgent(Node):
                                       f'are heard again')
         self.awaiting = None
         self.pending = None
+        unheard = self.expected - set(self.neighbours) - self.absent
+        if unheard and self.neighbour_timeout == 0.0:
+            # Real time: never drive blind. A robot that has not yet heard every team mate
+            # (at start-up, discovery may still be matching) stands still, for at most
+            # first_tick_timeout; a robot 4 mm away it does not know of would be hit.
+            if time.monotonic() - self.first_odom_wall < self.first_tick_timeout:
+                reason = f'waiting for the first states of robot(s) {sorted(unheard)}'
+                return self.publish(own, tick, self.core.brake(own, reason), interval)
+            self.absent.update(unheard)
+            self.get_logger().warning(f'no state from robot(s) {sorted(unheard)} within '
+                                      f'{self.first_tick_timeout} s of the first odometry; '
+                                      f'covering without them until they are heard')
         result = self.core.step(own, list(self.neighbours.values()), own.stamp,
                                 dt=interval if math.isfinite(interval) else None)
         if result.braking:

@@ -311,6 +311,36 @@ def test_the_first_step_waits_for_late_matched_neighbours_and_later_steps_do_not
     assert 'tick 2: no state from robot(s) [1] within 0.3 s' in log.read_text()
 
 
+def test_in_real_time_a_robot_stands_until_it_has_heard_its_team(tmp_path):
+    """Real time never waits for states, but a robot that has not yet heard a team mate
+    (start-up, discovery still matching) brakes instead of driving blind into it.
+    """
+    domain = private_domain()
+    agent, log = start_agent_0(tmp_path, domain, 'expected_robots:=2',
+                               'first_tick_timeout:=30.0')
+    try:
+        assert wait_for_line(log, 'waiting for odometry')
+        with Probe(domain) as probe:
+            probe.wait_for_subscriber('/robot_0/odom')
+            assert probe.wait_for(lambda: probe.node.count_publishers('/coverage/status') > 0)
+            probe.spin(0.5)
+            for k in (1, 2, 3):
+                probe.odom(0, k)
+                assert probe.wait_for(lambda k=k: len(probe.statuses) >= k, timeout=5.0)
+            assert all(s.braking.startswith('waiting for the first states of robot(s) [1]')
+                       for s in probe.statuses)
+            assert all(s.v_desired == 0.0 and s.w_desired == 0.0 for s in probe.statuses)
+            probe.state(1, 3, 1.5, 1.5)
+            probe.spin(0.3)
+            probe.odom(0, 4)
+            assert probe.wait_for(lambda: len(probe.statuses) >= 4, timeout=5.0)
+            last = probe.statuses[-1]
+            assert last.braking == '' and last.neighbour_count == 1 and last.v_desired != 0.0
+    finally:
+        code = stop(agent)
+    assert code == 0
+
+
 def test_bad_torques_never_reach_the_plant_or_the_odometry(tmp_path):
     domain = private_domain()
     log = tmp_path / 'sim.log'
