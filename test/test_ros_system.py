@@ -98,6 +98,8 @@ def test_realtime_mode_runs_and_converges(tmp_path):
     ('domain.vertices=[[0,0],[2,2],[2,0],[0,2]]', 'domain.vertices'),
     ('robots.positions=[[1,1],[1.05,1]]', 'robots.positions'),
     ('duration=nan', 'duration'),
+    ('robot.command_interface=[torque,velocity]', 'robot.command_interface'),
+    ('robot.velocity_time_constant=0.1', 'robot.velocity_time_constant'),
 ])
 def test_bad_scenarios_exit_2_naming_the_field(tmp_path, override, field):
     out = tmp_path / 'never'
