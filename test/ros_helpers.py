@@ -89,3 +89,48 @@ def scenario_only_bag(bag: Path, scenario_raw: dict) -> Path:
         msg = store.types['std_msgs/msg/String'](data=yaml.safe_dump(scenario_raw))
         writer.write(conn, 1, store.serialize_cdr(msg, 'std_msgs/msg/String'))
     return bag
+
+
+class GraphNode:
+    """A test's own node on ``domain`` (localhost discovery), in a private rclpy Context
+    with its own executor, as rclpy's tests do. A context manager; :meth:`close` ends it.
+    """
+
+    def __init__(self, domain: int, name: str) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        os.environ['ROS_DOMAIN_ID'] = str(domain)
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node(name, context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+
+    def __enter__(self) -> GraphNode:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        import rclpy
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+    def spin(self, seconds: float) -> None:
+        """Spin for ``seconds`` of wall time."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def wait_for(self, predicate, timeout: float = 20.0) -> bool:
+        """Spin until ``predicate()`` holds (True) or ``timeout`` wall seconds pass."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return bool(predicate())

@@ -10,14 +10,21 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
 from nav_msgs.msg import Odometry
-from rclpy.context import Context
 
 from coverage_agents.ros_common import LATCHED, RELIABLE, STATES_QOS, to_time
 from coverage_sim.analysis import compute_metrics, read_bag
-from ros_helpers import ROOT, coverage, executable, private_domain, ros_env, stop, wait_for_line
+from ros_helpers import (
+    ROOT,
+    GraphNode,
+    coverage,
+    executable,
+    private_domain,
+    ros_env,
+    stop,
+    wait_for_line,
+)
 
 pytestmark = pytest.mark.ros
 S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
@@ -157,21 +164,11 @@ def test_twenty_percent_state_loss_in_realtime_still_converges(tmp_path):
     assert summary['mse_final'] < summary['mse_initial'] / 1000
 
 
-class Probe:
+class Probe(GraphNode):
     """A test node in its own context: publishes to and listens on the graph."""
 
     def __init__(self, domain: int) -> None:
-        self.domain = domain
-
-    def __enter__(self) -> Probe:
-        import os
-        os.environ['ROS_DOMAIN_ID'] = str(self.domain)
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        self.ctx = Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('probe', context=self.ctx)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
+        super().__init__(domain, 'probe')
         self.odom_pub = self.node.create_publisher(Odometry, '/robot_0/odom', RELIABLE)
         self.state_pub = self.node.create_publisher(AgentState, '/coverage/agent_states',
                                                     LATCHED)
@@ -187,25 +184,6 @@ class Probe:
         self.node.create_subscription(Odometry, '/robot_0/odom', self.odoms.append, RELIABLE)
         self.node.create_subscription(AgentState, '/coverage/agent_states', lambda m: None,
                                       STATES_QOS)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
-
-    def spin(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def wait_for(self, predicate, timeout: float = 20.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        return False
 
     def wait_for_subscriber(self, topic: str) -> None:
         assert self.wait_for(lambda: self.node.count_subscribers(topic) > 0)

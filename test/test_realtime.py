@@ -9,10 +9,8 @@ import subprocess
 
 import numpy as np
 import pytest
-import rclpy
 from coverage_msgs.msg import AgentState, SimStatus, WheelTorques
 from nav_msgs.msg import Odometry
-from rclpy.context import Context
 
 from coverage_agents.ros_common import (
     LATCHED,
@@ -24,7 +22,7 @@ from coverage_agents.ros_math import from_stamp
 from coverage_sim.analysis import bag_messages, read_bag
 from coverage_sim.bagtypes import coverage_typestore
 from coverage_sim.sim_status import status_dict
-from ros_helpers import ROOT, coverage, executable, private_domain, ros_env, stop
+from ros_helpers import ROOT, GraphNode, coverage, executable, private_domain, ros_env, stop
 
 pytestmark = pytest.mark.ros
 S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
@@ -63,19 +61,12 @@ def test_a_frozen_agent_s_robot_is_stopped_and_the_swarm_stays_sound(tmp_path):
     assert statuses[-1]['command_timeouts'] >= 1
 
 
-class Driver:
+class Driver(GraphNode):
     """A test node: answers the simulator's odometry of robot 0 with torques, then falls
     silent; records the odometry and the simulator's status."""
 
     def __init__(self, domain: int, answers: int) -> None:
-        import os
-        os.environ['ROS_DOMAIN_ID'] = str(domain)
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        self.ctx = Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('driver_probe', context=self.ctx)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
+        super().__init__(domain, 'driver_probe')
         self.answers = answers
         self.odoms: list[Odometry] = []
         self.status: dict = {}
@@ -94,19 +85,6 @@ class Driver:
             cmd.header.frame_id = 'robot_0/base_link'
             self.pub.publish(cmd)
 
-    def spin_until(self, predicate, timeout: float) -> bool:
-        import time
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        return False
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
 
 
 def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_path):
@@ -119,7 +97,7 @@ def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_p
                                stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
     driver = Driver(domain, answers=10)
     try:
-        assert driver.spin_until(lambda: len(driver.odoms) >= 40, 30.0)
+        assert driver.wait_for(lambda: len(driver.odoms) >= 40, 30.0)
     finally:
         driver.close()
         stop(sim)

@@ -12,14 +12,12 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 from coverage_msgs.msg import AgentState
 from nav_msgs.msg import Odometry
-from rclpy.context import Context
 
 from coverage_agents.ros_common import LATCHED, RELIABLE, to_time
 from coverage_sim.analysis import read_bag
-from ros_helpers import ROOT, coverage, executable, private_domain, ros_env
+from ros_helpers import ROOT, GraphNode, coverage, executable, private_domain, ros_env
 
 pytestmark = pytest.mark.ros
 S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
@@ -27,20 +25,13 @@ RUN = ['--no-progress', '--seed', '4', '--set', 'robots.count=5', '--duration', 
 ABSURD = [1e308, -1e308, 1e150, -1e150]
 
 
-class Intruder:
+class Intruder(GraphNode):
     """A foreign participant on the run's domain: it publishes well-formed messages with
     current stamps (read from /robot_0/odom) that no robot of the run would send.
     """
 
     def __init__(self, domain: int) -> None:
-        import os
-        os.environ['ROS_DOMAIN_ID'] = str(domain)
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        self.ctx = Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('intruder', context=self.ctx)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
+        super().__init__(domain, 'intruder')
         self.states = self.node.create_publisher(AgentState, '/coverage/agent_states', LATCHED)
         self.odom = self.node.create_publisher(Odometry, '/robot_1/odom', RELIABLE)
         self.stamp = None
@@ -80,11 +71,6 @@ class Intruder:
             self.executor.spin_once(timeout_sec=0.005)
             self.publish_round(k)
             k += 1
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
 
 
 def test_foreign_and_absurd_samples_leave_every_result_as_without_them(tmp_path):

@@ -5,17 +5,13 @@ cmd_vel, the simulator's robots follow it, the bag records it, bad commands are 
 from __future__ import annotations
 
 import math
-import os
 import subprocess
-import time
 
 import numpy as np
 import pytest
-import rclpy
 from coverage_msgs.msg import AgentState, SimStatus
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
-from rclpy.context import Context
 
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
@@ -29,7 +25,15 @@ from coverage_sim.analysis import read_bag
 from coverage_sim.plant import pairwise_min_distance
 from coverage_sim.reference import simulate
 from coverage_sim.scenario import load_scenario
-from ros_helpers import ROOT, coverage_run, executable, private_domain, ros_env, stop
+from ros_helpers import (
+    ROOT,
+    GraphNode,
+    coverage_run,
+    executable,
+    private_domain,
+    ros_env,
+    stop,
+)
 
 pytestmark = pytest.mark.ros
 S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
@@ -78,16 +82,11 @@ def test_scenario_3_on_velocity_robots_has_no_collision_in_both_modes(tmp_path):
     assert summary['max_abs_v'] <= 0.22 + 1e-9
 
 
-class Driver:
+class Driver(GraphNode):
     """A test node in its own context that drives robot 0 of a lone simulator."""
 
     def __init__(self, domain: int) -> None:
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=domain)
-        self.node = rclpy.create_node('driver', context=self.ctx)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
+        super().__init__(domain, 'driver')
         self.pub = self.node.create_publisher(TwistStamped, '/robot_0/cmd_vel', RELIABLE)
         self.odoms: list[Odometry] = []
         self.status: list[SimStatus] = []
@@ -98,19 +97,6 @@ class Driver:
         self.node.create_publisher(AgentState, AGENT_STATES_TOPIC, STATES_QOS)
         self.node.create_subscription(AgentState, AGENT_STATES_TOPIC, lambda m: None,
                                       STATES_QOS)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
-
-    def spin_until(self, predicate, timeout: float = 20.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        return predicate()
 
     def send(self, v: float, w: float, tick: int = 0, **extra: float) -> None:
         msg = TwistStamped()
@@ -134,21 +120,21 @@ def test_bad_velocity_commands_never_reach_the_plant(tmp_path):
                                stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
     driver = Driver(domain)
     try:
-        assert driver.spin_until(lambda: len(driver.odoms) >= 1)        # tick 0
+        assert driver.wait_for(lambda: len(driver.odoms) >= 1)        # tick 0
         bad = [dict(v=math.nan, w=0.0), dict(v=0.0, w=math.inf), dict(v=0.6, w=0.0),
                dict(v=0.1, w=-3.5), dict(v=0.1, w=0.0, ly=math.nan)]
         for command in bad:
             driver.send(**command)
-            driver.spin_until(lambda: False, timeout=0.1)
+            driver.spin(0.1)
         assert len(driver.odoms) == 1                                   # nothing integrated
         driver.send(0.4, 1.0)
-        assert driver.spin_until(lambda: len(driver.odoms) >= 2)
+        assert driver.wait_for(lambda: len(driver.odoms) >= 2)
         twist = driver.odoms[1].twist.twist
         # The default lag is 0: the robot moves with the command over the tick.
         assert twist.linear.x == pytest.approx(0.4) and twist.angular.z == pytest.approx(1.0)
         p = driver.odoms[1].pose.pose.position
         assert 0.9 * 0.02 < math.hypot(p.x - 1.0, p.y - 1.0) < 0.02 + 1e-9
-        assert driver.spin_until(lambda: driver.status and
+        assert driver.wait_for(lambda: driver.status and
                                  driver.status[-1].rejected_commands == len(bad))
     finally:
         driver.close()
