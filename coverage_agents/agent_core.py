@@ -29,6 +29,11 @@ from coverage_agents.validation import state_problem
 #: A step longer than this many control periods after the previous one does not
 #: difference the commands across the gap (the finite-difference memory is reset).
 MAX_GAP_PERIODS = 3.0
+#: The ramp of the velocity reference starts afresh (as on a first step) when the measured
+#: (v [m/s], w [rad/s]) is further than this from where the previous ramp ended: the robot
+#: did not follow it (its driver stopped it, a late command was held for two ticks, a
+#: wheel slipped). On a matched plant the two agree to round-off, so lockstep is unchanged.
+TRACKING_LOST = (0.05, 0.5)
 
 
 @dataclass(frozen=True)
@@ -207,6 +212,12 @@ class AgentCore:
         # The ramp spans the coming tick, as long as the measured last one (a backward
         # difference spans the last one).
         ramp = cfg.velocity_reference == 'ramp'
+        if self._previous is not None and (
+                abs(own.v - self._previous[0]) > TRACKING_LOST[0] or
+                abs(own.w - self._previous[1]) > TRACKING_LOST[1]):
+            # A feed-forward ramp from a velocity the robot is not at would drive it past the
+            # command (measured: v = 3 v_max in one real-time run under load).
+            self._previous = None
         ref_v, ref_w, dv_d, dw_d = velocity_reference(
             self._previous[:2] if self._previous else None, (v_d, w_d), (own.v, own.w), dt,
             ramp=ramp)

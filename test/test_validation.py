@@ -95,12 +95,45 @@ def test_measured_interval_scales_the_finite_differences():
     def second_step_torque(dt):
         core = AgentCore(CONFIG)
         own = RobotState(0, 0.5, 0.5, 0.0, radius=0.13, stamp=0.0)
-        core.step(own, [])
-        moved = RobotState(0, 0.5, 0.6, 0.3, radius=0.13, stamp=dt)
+        first = core.step(own, []).command
+        # Where the first step's tracking leaves a robot at rest (K dt = 0.5 of the way to
+        # the command): the ramp goes on from there (a robot elsewhere restarts it).
+        share = min(1.0, CONFIG.k_torque * CONFIG.period)
+        moved = RobotState(0, 0.5, 0.6, 0.3, share * first.v, share * first.w, radius=0.13,
+                           stamp=dt)
         return core.step(moved, [], dt=dt)
 
     nominal, doubled = second_step_torque(0.05), second_step_torque(0.10)
     gap = second_step_torque(1.0)   # beyond MAX_GAP_PERIODS: no derivative across the gap
-    fresh = AgentCore(CONFIG).step(RobotState(0, 0.5, 0.6, 0.3, radius=0.13, stamp=1.0), [])
+    start = AgentCore(CONFIG).step(RobotState(0, 0.5, 0.5, 0.0, radius=0.13, stamp=0.0), [])
+    share = min(1.0, CONFIG.k_torque * CONFIG.period)
+    fresh = AgentCore(CONFIG).step(RobotState(0, 0.5, 0.6, 0.3, share * start.command.v,
+                                              share * start.command.w, radius=0.13,
+                                              stamp=1.0), [])
     assert nominal.tau_right != doubled.tau_right
     assert (gap.tau_right, gap.tau_left) == (fresh.tau_right, fresh.tau_left)
+
+
+def test_a_robot_that_did_not_follow_the_ramp_restarts_it():
+    """Its driver stopped it (v = w = 0) after a command toward +v: the next ramp starts
+    afresh, as a first step does, instead of feeding forward from a velocity it is not at.
+    """
+    share = min(1.0, CONFIG.k_torque * CONFIG.period)
+    core = AgentCore(CONFIG)
+    first = core.step(RobotState(0, 0.5, 0.5, 0.0, radius=0.13, stamp=0.0), []).command
+    tracked = RobotState(0, 0.5, 0.6, 0.3, share * first.v, share * first.w, radius=0.13,
+                         stamp=0.05)
+    stopped = RobotState(0, 0.5, 0.6, 0.3, 0.0, 0.0, radius=0.13, stamp=0.05)
+    assert abs(share * first.v) > 0.05          # far enough from rest to count as lost
+    following = AgentCore(CONFIG)
+    following.step(RobotState(0, 0.5, 0.5, 0.0, radius=0.13, stamp=0.0), [])
+    lost = AgentCore(CONFIG)
+    lost.step(RobotState(0, 0.5, 0.5, 0.0, radius=0.13, stamp=0.0), [])
+    fresh = AgentCore(CONFIG).step(stopped, [])
+    restarted = lost.step(stopped, [])
+    assert (restarted.tau_right, restarted.tau_left) == (fresh.tau_right, fresh.tau_left)
+    ramped = following.step(tracked, [])
+    fresh_tracked = AgentCore(CONFIG).step(tracked, [])
+    assert (ramped.tau_right, ramped.tau_left) != (fresh_tracked.tau_right,
+                                                   fresh_tracked.tau_left)
+
