@@ -287,6 +287,8 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
     return paths
 
 
+#: Wall seconds the runner waits for a process it sent SIGKILL to be gone.
+KILL_REAP_TIMEOUT = 5.0
 FAULT_SIGNALS = {'kill': signal.SIGKILL, 'term': signal.SIGTERM, 'stop': signal.SIGSTOP,
                  'cont': signal.SIGCONT}
 
@@ -419,6 +421,14 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                         restarted.extend(group)
                 for c in live if fault.action != 'restart' else []:
                     c.process.send_signal(FAULT_SIGNALS[fault.action])
+                    if fault.action == 'kill':
+                        # Reaped before the next fault is looked at: a restart due in the
+                        # same poll (a lockstep run outpaces the watcher) must see it dead.
+                        try:
+                            c.process.wait(timeout=KILL_REAP_TIMEOUT)
+                        except subprocess.TimeoutExpired:
+                            print(f'[coverage] {c.name} not reaped {KILL_REAP_TIMEOUT} s '
+                                  f'after SIGKILL', file=sys.stderr)
             sim_rc = simulator.process.poll()
             if recorder.process.poll() is not None:
                 print(f'\n[coverage] ERROR: the recorder exited with code '

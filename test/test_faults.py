@@ -81,6 +81,16 @@ def test_a_restarted_agent_rejoins_and_the_swarm_converges_with_n(tmp_path):
     assert 'robot 2 is back' in (out / 'logs' / 'simulator.log').read_text()
 
 
+def test_a_restart_due_with_the_kill_finds_the_process_gone(tmp_path):
+    # CI: the watcher saw t >= 3 only after both faults were due; the restart came a few
+    # microseconds after SIGKILL, found robot_2 not yet reaped, and was skipped.
+    out, res = run(tmp_path, 'same', '--duration', '3', '--fault', 'kill:robot_2@1',
+                   '--fault', 'restart:robot_2@1')
+    summary = json.loads((out / 'summary.json').read_text())
+    assert 'not restarted' not in res.stderr
+    assert summary['restarted_robots'] == [2]
+
+
 def test_a_killed_simulator_stops_the_run_and_the_bag_keeps_what_came_before(tmp_path):
     out, res = run(tmp_path, 'sim', '--duration', '10', '--fault', 'kill:simulator@2',
                    expect=1)
