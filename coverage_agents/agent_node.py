@@ -20,7 +20,7 @@ import sys
 import time
 
 from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
-from geometry_msgs.msg import Point, Point32, TwistStamped
+from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -41,13 +41,21 @@ from coverage_agents.ros_common import (
     STATUS_TOPIC,
     STREAM_LATCHED,
     declare,
+    end_process,
     robot_name,
     run_node,
-    to_time,
 )
 from coverage_agents.ros_math import quaternion_to_yaw, tick_of
 from coverage_agents.validation import state_problem
-from coverage_agents.wire import StateFields, decode_agent_state, decode_odometry
+from coverage_agents.wire import (
+    StateFields,
+    decode_agent_state,
+    decode_odometry,
+    encode_agent_state,
+    encode_coverage_status,
+    encode_twist_stamped,
+    encode_wheel_torques,
+)
 
 #: How far [s, sim time] an odometry stamp may lead the node's clock (/clock).
 FUTURE_TOLERANCE = 1.0
@@ -108,7 +116,7 @@ class CoverageAgent(Node):
         self.neighbours: dict[int, RobotState] = {}
         self.absent: set[int] = set()
         self.pending: tuple[RobotState, int, float, float] | None = None
-        self.state_after_step: AgentState | None = None
+        self.state_after_step: bytes | None = None   # serialized (coverage_agents.wire)
         self.awaiting: set[int] | None = None   # robots still awaited for the pending tick
         self.last_odom_stamp = -math.inf
         self.first_odom_stamp: float | None = None
@@ -119,7 +127,7 @@ class CoverageAgent(Node):
         self.last_odom_wall: float | None = None
         self.rejected = 0
         self.last_warning: dict[str, float] = {}
-        self.exit_code: int | None = None   # set: run_node ends the process with it
+        self.exit_code: int | None = None   # set by end_process: run_node ends with it
         # The command: wheel torques, or for a velocity-commanded robot (v_d, w_d) on cmd_vel
         # (diff_drive_controller's default topic in Jazzy).
         self.command_pub = self.create_publisher(
@@ -143,6 +151,7 @@ class CoverageAgent(Node):
         self.deadline_timer = self.create_timer(max(self.neighbour_timeout, 1e-3),
                                                 self.on_deadline, clock=steady)
         self.deadline_timer.cancel()
+        self.deadline_armed = False   # mirrors the timer (is_canceled() costs a lock and a call)
         if self.odom_timeout > 0:
             self.create_timer(min(1.0, max(0.05, self.odom_timeout / 4)), self.on_watchdog,
                               clock=steady)
@@ -204,14 +213,8 @@ class CoverageAgent(Node):
             self.awaiting = None
             return self.publish(own, tick, self.core.brake(own, f'own odometry: {problem}'),
                                 interval)
-        state = AgentState()
-        state.header.stamp = to_time(stamp)
-        state.header.frame_id = self.config.frame_id
-        state.robot_id = self.robot_id
-        state.name = self.name
-        state.tick = tick
-        state.x, state.y, state.theta = own.x, own.y, own.theta
-        state.v, state.w, state.radius = own.v, own.w, own.radius
+        state = encode_agent_state(stamp, self.config.frame_id, self.robot_id, self.name, tick,
+                                   own.x, own.y, own.theta, own.v, own.w, own.radius)
         self.own_published[stamp] = (own.x, own.y)
         while len(self.own_published) > OWN_ECHO_TICKS:
             self.own_published.popitem(last=False)
@@ -308,6 +311,7 @@ class CoverageAgent(Node):
                 time.monotonic() < self.pending[2] - 0.5 * self.neighbour_timeout:
             return   # the first tick's wait: the timer fires again one period later
         self.deadline_timer.cancel()
+        self.deadline_armed = False
         self.try_step(deadline_passed=True)
 
     def on_watchdog(self) -> None:
@@ -316,7 +320,7 @@ class CoverageAgent(Node):
                 time.monotonic() - self.last_odom_wall > self.odom_timeout:
             self.get_logger().error(f'no odometry for {self.odom_timeout:.1f} s: the simulator '
                                     f'(or the robot driver) is gone; exiting')
-            self.exit_code = 3
+            end_process(self, 3)
 
     # -- step -------------------------------------------------------------------------------
     def try_step(self, deadline_passed: bool = False) -> None:
@@ -334,10 +338,13 @@ class CoverageAgent(Node):
                              tick_of(self.neighbours[j].stamp, self.config.control_rate) < tick}
         missing = self.awaiting
         if missing and not deadline_passed and time.monotonic() < deadline:
-            if self.deadline_timer.is_canceled():
+            if not self.deadline_armed:
                 self.deadline_timer.reset()   # fires neighbour_timeout from now
+                self.deadline_armed = True
             return
-        self.deadline_timer.cancel()
+        if self.deadline_armed:
+            self.deadline_timer.cancel()
+            self.deadline_armed = False
         if missing and self.neighbour_timeout > 0:
             self.absent.update(missing)
             waited = self.first_tick_timeout if own.stamp == self.first_odom_stamp else \
@@ -358,52 +365,37 @@ class CoverageAgent(Node):
         """Send the command and the diagnostics of a step (``interval`` [s]: the measured
         time since the previous odometry, inf for the first).
         """
-        stamp = to_time(own.stamp)
+        # Serialized here (coverage_agents.wire): a few us instead of building rclpy messages.
+        frame = f'{self.name}/base_link'
         if self.config.command_interface == 'velocity':
-            twist = TwistStamped()
-            twist.header.stamp = stamp
-            twist.header.frame_id = f'{self.name}/base_link'
-            twist.twist.linear.x, twist.twist.angular.z = result.command.v, result.command.w
-            if not (math.isfinite(result.command.v) and math.isfinite(result.command.w)):
+            v, w = result.command.v, result.command.w
+            if not (math.isfinite(v) and math.isfinite(w)):
                 self.get_logger().error(f'tick {tick}: non-finite velocity command; sending '
                                         f'zero')
-                twist.twist.linear.x = twist.twist.angular.z = 0.0
-            self.command_pub.publish(twist)
+                v = w = 0.0
+            self.command_pub.publish(encode_twist_stamped(own.stamp, frame, v, w))
         else:
-            cmd = WheelTorques()
-            cmd.header.stamp = stamp
-            cmd.header.frame_id = f'{self.name}/base_link'
-            cmd.right, cmd.left = result.tau_right, result.tau_left
-            if not (math.isfinite(cmd.right) and math.isfinite(cmd.left)):
+            right, left = result.tau_right, result.tau_left
+            if not (math.isfinite(right) and math.isfinite(left)):
                 self.get_logger().error(f'tick {tick}: non-finite torque; sending zero')
-                cmd.right = cmd.left = 0.0
-            self.command_pub.publish(cmd)
+                right = left = 0.0
+            self.command_pub.publish(encode_wheel_torques(own.stamp, frame, right, left))
         if self.state_after_step is not None:
             self.state_pub.publish(self.state_after_step)
             self.state_after_step = None
-        status = CoverageStatus()
-        status.header.stamp = stamp
-        status.header.frame_id = self.config.frame_id
-        status.robot_id = self.robot_id
-        status.tick = tick
-        status.cell.points = [Point32(x=float(x), y=float(y), z=0.0)
-                              for x, y in result.cell.polygon]
-        status.cell_mass = result.moments.mass
-        status.centroid = Point(x=result.target[0], y=result.target[1], z=0.0)
-        status.position_error = result.position_error
-        status.cell_cost = result.moments.cost
-        status.neighbour_count = result.neighbour_count
-        status.cell_exact = result.cell.exact
-        status.v_desired, status.w_desired = result.command.v, result.command.w
-        status.repulsing_neighbours = result.repulsing
-        status.compute_time = result.compute_time
-        status.rejected_messages = self.rejected
-        status.braking = result.braking
-        status.step_interval = interval if math.isfinite(interval) else 0.0
         ages = [own.stamp - s.stamp for s in self.neighbours.values()
                 if own.stamp - s.stamp <= self.config.staleness]
-        status.max_neighbour_age = max(ages) if ages else 0.0
-        self.status_pub.publish(status)
+        self.status_pub.publish(encode_coverage_status(
+            stamp=own.stamp, frame_id=self.config.frame_id, robot_id=self.robot_id, tick=tick,
+            polygon=result.cell.polygon, cell_mass=result.moments.mass,
+            centroid=(result.target[0], result.target[1]),
+            position_error=result.position_error, cell_cost=result.moments.cost,
+            neighbour_count=result.neighbour_count, cell_exact=result.cell.exact,
+            v_desired=result.command.v, w_desired=result.command.w,
+            repulsing_neighbours=result.repulsing, compute_time=result.compute_time,
+            rejected_messages=self.rejected, braking=result.braking,
+            step_interval=interval if math.isfinite(interval) else 0.0,
+            max_neighbour_age=max(ages) if ages else 0.0))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -73,6 +73,16 @@ def declare(node: Node, name: str, default: Any, description: str,
         else value
 
 
+def end_process(node: Any, code: int) -> None:
+    """End the process of ``node`` (run by :func:`run_node`) with exit code ``code``: its
+    loop returns once the callback that calls this has finished, before any other runs.
+    """
+    node.exit_code = code
+    stop = getattr(node, 'stop_future', None)
+    if stop is not None and not stop.done():
+        stop.set_result(code)
+
+
 def run_node(factory: Any, label: str, args: list[str] | None = None,
              on_exit: Any = None) -> int:
     """The Jazzy main() of every node: init, spin, shut down; returns the exit code.
@@ -80,14 +90,16 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     ``factory()`` builds the node; a node that hosts others lists them in ``hosted_nodes``
     (the agent container) and they are spun by the same executor. Invalid parameters
     (ValueError from ``factory``) give 2 with a message naming them. A node ends the process
-    by setting its ``exit_code`` attribute (an int; the loop checks it after every event) or
-    by raising SystemExit(code); ``on_exit(node)`` runs before the nodes are destroyed (the
-    recorder closes its bag there).
+    with :func:`end_process` (which sets its ``exit_code``) or by raising SystemExit(code);
+    ``on_exit(node)`` runs before the nodes are destroyed (the recorder closes its bag there).
 
     The executor is rclpy's EventsExecutor (C++): it costs 2.5x less CPU per received message
     than the SingleThreadedExecutor (DESIGN s2; ``coverage bench`` table 4). Its blocking
-    ``spin()`` runs no timers and ignores SIGINT in rclpy 7.1.6, so it is driven by
-    ``spin_once`` in a loop, which runs steady-clock timers and ends on SIGINT/SIGTERM.
+    ``spin()`` runs no timers and ignores SIGINT in rclpy 7.1.6; ``spin_until_future_complete``
+    with a timeout runs steady-clock timers, ends on SIGINT/SIGTERM and returns when the
+    future (completed by :func:`end_process`) is done. It handles every event in C++, where
+    ``spin_once`` returned to Python after each one (two context checks and a scan of the
+    nodes per received message: a fifth of the recorder's CPU).
     """
     import os
     import sys
@@ -96,6 +108,7 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
+    from rclpy.task import Future
 
     # Asynchronous publication: publish() hands the sample to Fast DDS' sender thread instead
     # of writing to every reader in the caller's thread (an AgentState to 19 readers blocked
@@ -109,10 +122,12 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     try:
         node = factory()
         nodes = [node, *getattr(node, 'hosted_nodes', [])]
+        stop = Future()
         for n in nodes:
+            n.stop_future = stop
             executor.add_node(n)
         while rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+            executor.spin_until_future_complete(stop, timeout_sec=SPIN_TIMEOUT)
             requested = [n.exit_code for n in nodes if getattr(n, 'exit_code', None) is not None]
             if requested:
                 code = int(requested[0])

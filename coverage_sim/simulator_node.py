@@ -54,12 +54,13 @@ from coverage_agents.ros_common import (
     SIM_STATUS_TOPIC,
     STREAM_LATCHED,
     declare,
+    end_process,
     robot_name,
     run_node,
     to_time,
 )
-from coverage_agents.ros_math import from_stamp as from_time
 from coverage_agents.ros_math import tick_of, yaw_to_quaternion
+from coverage_agents.wire import decode_twist_stamped, decode_wheel_torques, encode_odometry
 from coverage_sim.metrics import ContactCounter
 from coverage_sim.plant import Plant
 
@@ -187,7 +188,7 @@ class Simulator(Node):
         self.dropped: set[int] = set()
         self.rejected = 0
         self.started = False
-        self.exit_code: int | None = None   # set: run_node ends the process with it
+        self.exit_code: int | None = None   # set by end_process: run_node ends with it
         self.connected_at: float | None = None
         self.expect_recorder = bool(p['recorder'])
         self.agent_processes = int(p['agent_processes']) or n
@@ -205,16 +206,15 @@ class Simulator(Node):
         self.odom_pubs = [self.create_publisher(Odometry, f'/{robot_name(i)}/odom', RELIABLE)
                           for i in range(n)]
         self.status_pub = self.create_publisher(SimStatus, SIM_STATUS_TOPIC, STREAM_LATCHED)
-        if self.interface == 'torque':
-            self.command_subs = [
-                self.create_subscription(WheelTorques, command_topic(i, 'torque'),
-                                         lambda msg, i=i: self.on_torques(i, msg), RELIABLE)
-                for i in range(n)]
-        else:
-            self.command_subs = [
-                self.create_subscription(TwistStamped, command_topic(i, 'velocity'),
-                                         lambda msg, i=i: self.on_velocity(i, msg), RELIABLE)
-                for i in range(n)]
+        # Raw subscriptions: every command is decoded from its CDR bytes (coverage_agents.wire),
+        # and the odometry is published serialized, without rclpy message objects.
+        command_type, on_command = ((WheelTorques, self.on_torques) if self.interface == 'torque'
+                                    else (TwistStamped, self.on_velocity))
+        self.command_subs = [
+            self.create_subscription(command_type, command_topic(i, self.interface),
+                                     lambda data, i=i: on_command(i, data), RELIABLE, raw=True)
+            for i in range(n)]
+        self.child_frames = [f'{robot_name(i)}/base_link' for i in range(n)]
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == 'lockstep':
             # Start-up polling, then a barrier deadline timer reset at every tick: no idle
@@ -229,36 +229,46 @@ class Simulator(Node):
         self.get_logger().info(f'{n} robots, {self.mode}, {self.rate} Hz, waiting for agents')
 
     # -- input ------------------------------------------------------------------------------
-    def on_torques(self, i: int, msg: WheelTorques) -> None:
-        """A robot's wheel torques: validated, then held (:meth:`hold`)."""
-        if not (math.isfinite(msg.right) and math.isfinite(msg.left)) or \
-                max(abs(msg.right), abs(msg.left)) > self.torque_limit:
-            return self.reject_command(i, f'torques right={msg.right} left={msg.left}')
-        return self.hold(i, msg.header.stamp, msg.right, msg.left)
+    def on_torques(self, i: int, data: bytes) -> None:
+        """A robot's wheel torques (serialized): validated, then held (:meth:`hold`)."""
+        msg = decode_wheel_torques(data)
+        if msg is None:
+            return self.reject_command(i, f'malformed wheel torques ({len(data)} bytes)')
+        stamp, right, left = msg
+        if not (math.isfinite(right) and math.isfinite(left)) or \
+                max(abs(right), abs(left)) > self.torque_limit:
+            return self.reject_command(i, f'torques right={right} left={left}')
+        return self.hold(i, stamp, right, left)
 
-    def on_velocity(self, i: int, msg: TwistStamped) -> None:
-        """A robot's velocity command: validated, then held (:meth:`hold`). Only v
-        (linear.x) and w (angular.z) are what a differential drive can do; the other
-        components are ignored, as diff_drive_controller does, but must be finite.
+    def on_velocity(self, i: int, data: bytes) -> None:
+        """A robot's velocity command (serialized geometry_msgs/TwistStamped): validated, then
+        held (:meth:`hold`). Only v (linear.x) and w (angular.z) are what a differential
+        drive can do; the other components are ignored, as diff_drive_controller does, but
+        must be finite.
         """
-        lin, ang = msg.twist.linear, msg.twist.angular
-        v, w = lin.x, ang.z
-        if not all(math.isfinite(c) for c in (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z)):
+        msg = decode_twist_stamped(data)
+        if msg is None:
+            return self.reject_command(i, f'malformed velocity command ({len(data)} bytes)')
+        stamp, twist = msg
+        v, w = twist[0], twist[5]
+        if not all(math.isfinite(c) for c in twist):
             return self.reject_command(i, f'velocity command with a non-finite component '
                                           f'(v={v}, w={w})')
         if abs(v) > self.velocity_limits[0] or abs(w) > self.velocity_limits[1]:
             return self.reject_command(i, f'velocity command v={v} m/s w={w} rad/s beyond '
                                           f'the limits {list(self.velocity_limits)}')
-        return self.hold(i, msg.header.stamp, v, w)
+        return self.hold(i, stamp, v, w)
 
     def reject_command(self, i: int, what: str) -> None:
         """Count and log (throttled) a command that never reaches the plant."""
         self.rejected += 1
         self.get_logger().warning(f'rejected {what} of robot {i}', throttle_duration_sec=2.0)
 
-    def hold(self, i: int, stamp: Time, first: float, second: float) -> None:
-        """Hold a robot's valid command; in lockstep, only the one for this tick."""
-        k = tick_of(from_time(stamp), self.rate)
+    def hold(self, i: int, stamp: float, first: float, second: float) -> None:
+        """Hold a robot's valid command (``stamp`` [s]: of the odometry it answers); in
+        lockstep, only the one for this tick.
+        """
+        k = tick_of(stamp, self.rate)
         now = time.monotonic()
         published = self.published_wall.get(k)
         if published is not None:
@@ -435,26 +445,17 @@ class Simulator(Node):
         if new_c:
             self.get_logger().info(f't={t:.2f} s: {new_c} new collision(s)',
                                    throttle_duration_sec=1.0)
-        for i, (x, y, theta, v, w) in enumerate(self.plant.state):
-            msg = Odometry()
-            msg.header.stamp = stamp
-            msg.header.frame_id = self.frame_id
-            msg.child_frame_id = f'{robot_name(i)}/base_link'
-            msg.pose.pose.position.x = float(x)
-            msg.pose.pose.position.y = float(y)
-            qz, qw = yaw_to_quaternion(float(theta))
-            msg.pose.pose.orientation.z = qz
-            msg.pose.pose.orientation.w = qw
-            msg.twist.twist.linear.x = float(v)
-            msg.twist.twist.angular.z = float(w)
-            self.odom_pubs[i].publish(msg)
+        for i, (x, y, theta, v, w) in enumerate(self.plant.state.tolist()):
+            qz, qw = yaw_to_quaternion(theta)
+            self.odom_pubs[i].publish(encode_odometry(t, self.frame_id, self.child_frames[i],
+                                                      x, y, qz, qw, v, w))
         self.status_pub.publish(self.status_message(stamp))
         if self.mode == 'lockstep':
             self.barrier_tick = self.tick
             self.barrier_timer.reset()
         if self.duration > 0 and t >= self.duration - 1e-9:
             self.get_logger().info(f'reached {self.duration} s sim time: done')
-            self.exit_code = 0
+            end_process(self, 0)
 
 
     def status_message(self, stamp: Time) -> SimStatus:

@@ -129,7 +129,8 @@ class SwarmView:
     states: dict[int, StateView] = field(default_factory=dict)
     cells: dict[int, CellView] = field(default_factory=dict)
 
-    def _reject(self, why: str) -> bool:
+    def reject(self, why: str) -> bool:
+        """Count a message that is not drawn (``why``: the reason); False."""
         self.rejected += 1
         self.last_rejection = why
         return False
@@ -146,15 +147,15 @@ class SwarmView:
         """Take an AgentState's fields; True when accepted (newer states replace older)."""
         problem = self._id_problem(robot_id, frame_id)
         if problem is not None:
-            return self._reject(problem)
+            return self.reject(problem)
         if name != f'robot_{robot_id}':
-            return self._reject(f'robot {robot_id}: name {name!r} does not match the id')
+            return self.reject(f'robot {robot_id}: name {name!r} does not match the id')
         problem = state_problem(self.bounds, x, y, theta, v, w, radius)
         if problem is not None or not math.isfinite(stamp):
-            return self._reject(f'robot {robot_id}: {problem or f"non-finite stamp {stamp}"}')
+            return self.reject(f'robot {robot_id}: {problem or f"non-finite stamp {stamp}"}')
         known = self.states.get(robot_id)
         if known is not None and stamp < known.stamp:
-            return self._reject(f'robot {robot_id}: a state older than the one known')
+            return self.reject(f'robot {robot_id}: a state older than the one known')
         self.states[robot_id] = StateView(x, y, theta, radius, stamp)
         self.newest = max(self.newest, stamp)
         return True
@@ -164,16 +165,16 @@ class SwarmView:
         """Take a CoverageStatus's cell and centroid; True when accepted."""
         problem = self._id_problem(robot_id, frame_id)
         if problem is not None:
-            return self._reject(problem)
+            return self.reject(problem)
         if not math.isfinite(stamp):
-            return self._reject(f'robot {robot_id}: cell with a non-finite stamp {stamp}')
+            return self.reject(f'robot {robot_id}: cell with a non-finite stamp {stamp}')
         for x, y in [*polygon, centroid]:
             problem = state_problem(self.bounds, x, y, 0.0, 0.0, 0.0)
             if problem is not None:
-                return self._reject(f'robot {robot_id}: cell or centroid with {problem}')
+                return self.reject(f'robot {robot_id}: cell or centroid with {problem}')
         known = self.cells.get(robot_id)
         if known is not None and stamp < known.stamp:
-            return self._reject(f'robot {robot_id}: a cell older than the one known')
+            return self.reject(f'robot {robot_id}: a cell older than the one known')
         self.cells[robot_id] = CellView(tuple((float(x), float(y)) for x, y in polygon),
                                         (float(centroid[0]), float(centroid[1])), stamp)
         return True

@@ -29,7 +29,7 @@ from coverage_agents.ros_common import (
     declare,
     run_node,
 )
-from coverage_agents.ros_math import from_stamp
+from coverage_agents.wire import decode_agent_state, decode_status_cell
 from coverage_sim.markers import MarkerCache, swarm_markers
 from coverage_sim.swarm_view import SwarmView
 
@@ -71,8 +71,12 @@ class Visualizer(Node):
         self.published = 0
         self.cache: MarkerCache = {}
         self.pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, RELIABLE)
-        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS)
-        self.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE)
+        # Raw: decoded by coverage_agents.wire, a few us instead of rclpy's message objects
+        # (40 messages per tick at N = 20, most of which are never drawn at 10 Hz).
+        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS,
+                                 raw=True)
+        self.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE,
+                                 raw=True)
         self.create_timer(1.0 / rate, self.on_timer)
         self.get_logger().info(f'markers on {MARKERS_TOPIC} at {rate} Hz in frame '
                                f'{self.config.frame_id!r}')
@@ -86,17 +90,23 @@ class Visualizer(Node):
             self.get_logger().warning(f'not drawn: {self.view.last_rejection} (total '
                                       f'{self.view.rejected})')
 
-    def on_state(self, msg: AgentState) -> None:
-        """A robot's state: its disk and heading."""
-        self._count(self.view.add_state(msg.robot_id, msg.name, msg.header.frame_id, msg.x,
-                                        msg.y, msg.theta, msg.v, msg.w, msg.radius,
-                                        from_stamp(msg.header.stamp)))
+    def on_state(self, data: bytes) -> None:
+        """A robot's state (serialized): its disk and heading."""
+        msg = decode_agent_state(data)
+        if msg is None:
+            return self._count(self.view.reject(f'malformed agent state ({len(data)} bytes)'))
+        return self._count(self.view.add_state(msg.robot_id, msg.name, msg.frame_id, msg.x,
+                                               msg.y, msg.theta, msg.v, msg.w, msg.radius,
+                                               msg.stamp))
 
-    def on_status(self, msg: CoverageStatus) -> None:
-        """A robot's diagnostics: its cell and centroid."""
-        self._count(self.view.add_status(
-            msg.robot_id, msg.header.frame_id, [(p.x, p.y) for p in msg.cell.points],
-            (msg.centroid.x, msg.centroid.y), from_stamp(msg.header.stamp)))
+    def on_status(self, data: bytes) -> None:
+        """A robot's diagnostics (serialized): its cell and centroid."""
+        msg = decode_status_cell(data)
+        if msg is None:
+            return self._count(self.view.reject(f'malformed coverage status ({len(data)} '
+                                                f'bytes)'))
+        return self._count(self.view.add_status(msg.robot_id, msg.frame_id, msg.polygon,
+                                                msg.centroid, msg.stamp))
 
     def on_timer(self) -> None:
         """Publish the markers of every robot, and DELETEs for those that left."""

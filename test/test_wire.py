@@ -1,15 +1,28 @@
-"""The CDR decoders of coverage_agents.wire against rclpy's own serialization."""
+"""The CDR decoders and encoders of coverage_agents.wire against rclpy's own serialization."""
 
 import math
 import random
 
 import pytest
-from coverage_msgs.msg import AgentState
+from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
+from geometry_msgs.msg import Point, Point32, TwistStamped
 from nav_msgs.msg import Odometry
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
-from coverage_agents.ros_math import from_stamp
-from coverage_agents.wire import decode_agent_state, decode_odometry
+from coverage_agents.ros_common import to_time
+from coverage_agents.ros_math import from_stamp, split_seconds
+from coverage_agents.wire import (
+    decode_agent_state,
+    decode_odometry,
+    decode_status_cell,
+    decode_twist_stamped,
+    decode_wheel_torques,
+    encode_agent_state,
+    encode_coverage_status,
+    encode_odometry,
+    encode_twist_stamped,
+    encode_wheel_torques,
+)
 
 
 def random_state(rng):
@@ -70,3 +83,130 @@ def test_malformed_bytes_give_none_never_raise():
     odom = serialize_message(Odometry())
     assert decode_odometry(odom) is not None
     assert all(decode_odometry(odom[:k]) is None for k in range(0, len(odom) - 7, 13))
+
+
+def same_message(encoded, msg):
+    """``encoded`` is ``msg`` as rclpy serializes it (rclpy leaves the alignment padding
+    uninitialised, so the bytes are compared through rclpy's own deserialization).
+    """
+    reference = serialize_message(msg)
+    assert len(encoded) == len(reference)
+    assert encoded[:4] == reference[:4]
+    return deserialize_message(encoded, type(msg)) == deserialize_message(reference, type(msg))
+
+
+def random_stamp(rng):
+    """A stamp in seconds that survives the sec/nanosec split unchanged."""
+    return rng.randrange(0, 10**5) + rng.randrange(0, 10**9) * 1e-9
+
+
+@pytest.mark.parametrize('seed', range(20))
+def test_encoded_agent_state_is_rclpys(seed):
+    rng = random.Random(seed)
+    m = random_state(rng)
+    stamp = random_stamp(rng)
+    m.header.stamp = to_time(stamp)
+    encoded = encode_agent_state(stamp, m.header.frame_id, m.robot_id, m.name, m.tick, m.x,
+                                 m.y, m.theta, m.v, m.w, m.radius)
+    assert same_message(encoded, m)
+    assert decode_agent_state(encoded) == decode_agent_state(serialize_message(m))
+
+
+@pytest.mark.parametrize('seed', range(10))
+def test_encoded_commands_are_rclpys_and_decode(seed):
+    rng = random.Random(seed)
+    stamp = random_stamp(rng)
+    frame = rng.choice(['robot_0/base_link', 'b', 'robot_123/base_link', ''])
+    right, left = rng.uniform(-9, 9), rng.uniform(-9, 9)
+    m = WheelTorques(right=right, left=left)
+    m.header.stamp, m.header.frame_id = to_time(stamp), frame
+    assert same_message(encode_wheel_torques(stamp, frame, right, left), m)
+    assert decode_wheel_torques(serialize_message(m)) == (from_stamp(m.header.stamp), right,
+                                                          left)
+    t = TwistStamped()
+    t.header.stamp, t.header.frame_id = to_time(stamp), frame
+    t.twist.linear.x, t.twist.angular.z = right, left
+    assert same_message(encode_twist_stamped(stamp, frame, right, left), t)
+    t.twist.linear.y, t.twist.angular.x = 1.5, -2.5    # every component is read
+    assert decode_twist_stamped(serialize_message(t)) == (
+        from_stamp(t.header.stamp), (right, 1.5, 0.0, -2.5, 0.0, left))
+
+
+@pytest.mark.parametrize('seed', range(10))
+def test_encoded_odometry_is_rclpys(seed):
+    rng = random.Random(seed)
+    stamp = random_stamp(rng)
+    m = Odometry()
+    m.header.stamp, m.header.frame_id = to_time(stamp), rng.choice(['world', 'odom', 'w'])
+    m.child_frame_id = rng.choice(['robot_0/base_link', 'b', 'robot_19/base_link'])
+    p, q = m.pose.pose.position, m.pose.pose.orientation
+    p.x, p.y, q.z, q.w = (rng.uniform(-5, 5) for _ in range(4))
+    m.twist.twist.linear.x, m.twist.twist.angular.z = rng.uniform(-1, 1), rng.uniform(-9, 9)
+    encoded = encode_odometry(stamp, m.header.frame_id, m.child_frame_id, p.x, p.y, q.z, q.w,
+                              m.twist.twist.linear.x, m.twist.twist.angular.z)
+    assert same_message(encoded, m)
+    assert decode_odometry(encoded) == decode_odometry(serialize_message(m))
+
+
+@pytest.mark.parametrize('seed', range(10))
+def test_encoded_coverage_status_is_rclpys(seed):
+    rng = random.Random(seed)
+    stamp = random_stamp(rng)
+    polygon = [(rng.uniform(0, 2), rng.uniform(0, 2)) for _ in range(rng.randrange(0, 12))]
+    fields = dict(stamp=stamp, frame_id=rng.choice(['world', 'w', 'map_frame']),
+                  robot_id=rng.randrange(0, 2**32), tick=rng.randrange(0, 2**64),
+                  polygon=polygon, cell_mass=rng.random(), centroid=(rng.random(), rng.random()),
+                  position_error=rng.random(), cell_cost=rng.random(),
+                  neighbour_count=rng.randrange(0, 200), cell_exact=rng.random() < 0.5,
+                  v_desired=rng.uniform(-1, 1), w_desired=rng.uniform(-9, 9),
+                  repulsing_neighbours=rng.randrange(0, 20), compute_time=rng.random(),
+                  rejected_messages=rng.randrange(0, 2**64),
+                  braking=rng.choice(['', 'own odometry: x beyond the domain', 'ü']),
+                  step_interval=rng.random(), max_neighbour_age=rng.random())
+    m = CoverageStatus()
+    m.header.stamp, m.header.frame_id = to_time(stamp), fields['frame_id']
+    m.cell.points = [Point32(x=x, y=y, z=0.0) for x, y in polygon]
+    m.centroid = Point(x=fields['centroid'][0], y=fields['centroid'][1], z=0.0)
+    for name, value in fields.items():
+        if name not in ('stamp', 'frame_id', 'polygon', 'centroid'):
+            setattr(m, name, value)
+    encoded = encode_coverage_status(**fields)
+    assert same_message(encoded, m)
+    cell = decode_status_cell(encoded)
+    assert cell is not None
+    assert (cell.stamp, cell.frame_id, cell.robot_id) == (from_stamp(to_time(stamp)),
+                                                          fields['frame_id'], fields['robot_id'])
+    reference = deserialize_message(serialize_message(m), CoverageStatus)
+    assert cell.polygon == [(p.x, p.y) for p in reference.cell.points]
+    assert cell.centroid == fields['centroid']
+
+
+def test_stamps_split_as_rclpy_time():
+    for stamp in (0.0, 0.05, 12.35, 1e5 + 0.999999999):
+        assert split_seconds(stamp) == (to_time(stamp).sec, to_time(stamp).nanosec)
+
+
+def test_malformed_command_and_status_bytes_give_none():
+    rng = random.Random(3)
+    torque = encode_wheel_torques(1.0, 'robot_0/base_link', 0.5, -0.5)
+    twist = encode_twist_stamped(1.0, 'robot_0/base_link', 0.5, -0.5)
+    status = encode_coverage_status(
+        stamp=1.0, frame_id='world', robot_id=0, tick=20, polygon=[(0, 0), (1, 0), (1, 1)],
+        cell_mass=1.0, centroid=(0.5, 0.5), position_error=0.1, cell_cost=0.1,
+        neighbour_count=3, cell_exact=True, v_desired=0.0, w_desired=0.0,
+        repulsing_neighbours=0, compute_time=0.0, rejected_messages=0, braking='',
+        step_interval=0.05, max_neighbour_age=0.0)
+    assert decode_status_cell(status) is not None
+    for decode, good in ((decode_wheel_torques, torque), (decode_twist_stamped, twist)):
+        assert decode(good) is not None
+        assert all(decode(good[:k]) is None for k in range(len(good)))
+    # the status is read up to its centroid: every truncation before that end is rejected
+    end = len(status) - 4 - 3 * 8 - 8 - 8 - 1 - 8 - 8 - 4 - 8 - 8 - 8
+    assert all(decode_status_cell(status[:k]) is None for k in range(end))
+    # a vertex count beyond the bytes
+    assert decode_status_cell(status[:36] + (10**9).to_bytes(4, 'little') + status[40:]) is None
+    for data in (b'', b'\x01\x07\x00\x00' + status[4:],
+                 bytes(rng.randrange(256) for _ in range(120))):
+        assert decode_status_cell(data) is None
+        assert decode_wheel_torques(data) is None
+        assert decode_twist_stamped(data) is None
