@@ -25,6 +25,7 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 from coverage_agents.agent_core import AgentCore, RobotState, StepResult
 from coverage_agents.config import (
@@ -35,7 +36,10 @@ from coverage_agents.config import (
 )
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
+    CLOCK_READER,
+    CLOCK_TOPIC,
     FIRST_TICK_TIMEOUT,
+    NO_SIM_TIME,
     RELIABLE,
     STATES_QOS,
     STATUS_TOPIC,
@@ -50,6 +54,7 @@ from coverage_agents.validation import state_problem
 from coverage_agents.wire import (
     StateFields,
     decode_agent_state,
+    decode_clock,
     decode_odometry,
     encode_agent_state,
     encode_coverage_status,
@@ -57,7 +62,7 @@ from coverage_agents.wire import (
     encode_wheel_torques,
 )
 
-#: How far [s, sim time] an odometry stamp may lead the node's clock (/clock).
+#: How far [s, sim time] an odometry stamp may lead the simulator's clock (/clock).
 FUTURE_TOLERANCE = 1.0
 #: How many of its own published states an agent remembers to recognise their echoes.
 OWN_ECHO_TICKS = 200
@@ -83,10 +88,17 @@ class CoverageAgent(Node):
     def __init__(self, *, namespace: str | None = None, robot_id: int | None = None,
                  subscribe_states: bool = True) -> None:
         """``namespace``/``robot_id`` override the command line (container mode);
-        ``subscribe_states=False`` leaves the reception of /coverage/agent_states to the
-        container, which hands every message to each of its agents (:meth:`on_state`).
+        ``subscribe_states=False`` leaves the reception of /coverage/agent_states and /clock
+        to the container, which hands every message to each of its agents (:meth:`on_state`,
+        :meth:`on_clock`).
+
+        The agent's ROS clock is not used (``use_sim_time`` is held false, see NO_SIM_TIME):
+        the only time it reads is the simulator's /clock for the future-stamp check of its
+        odometry, which it decodes itself.
         """
-        overrides = [] if robot_id is None else [Parameter('robot_id', value=robot_id)]
+        overrides = [NO_SIM_TIME]
+        if robot_id is not None:
+            overrides.append(Parameter('robot_id', value=robot_id))
         if namespace is None:
             super().__init__('agent', parameter_overrides=overrides)
         else:
@@ -140,9 +152,12 @@ class CoverageAgent(Node):
         # Raw subscriptions: the two messages of every tick are decoded by coverage_agents.wire
         # (a few us) instead of rclpy building message objects (43 us and 270 us).
         self.create_subscription(Odometry, 'odom', self.on_odom, RELIABLE, raw=True)
+        self.clock_now = 0.0   # newest /clock [s, sim time]; 0: none heard (a real robot)
         if subscribe_states:
             self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state_data,
                                      STATES_QOS, raw=True)
+            self.create_subscription(ClockMsg, CLOCK_TOPIC, self.on_clock_data, CLOCK_READER,
+                                     raw=True)
         # Wall-clock timers, few wake-ups: every idle wake-up of an rclpy executor costs
         # milliseconds of Python, and N agents share two cores. The neighbour deadline timer
         # runs only while a step waits; the watchdog checks the odometry a few times per
@@ -193,8 +208,9 @@ class CoverageAgent(Node):
         if stamp <= self.last_odom_stamp:
             return self.reject(f'odometry from the past (stamp {stamp:.3f} s <= '
                                f'{self.last_odom_stamp:.3f} s)')
-        clock_now = self.get_clock().now().nanoseconds * 1e-9
-        if clock_now > 0.0 and stamp > clock_now + FUTURE_TOLERANCE:
+        # The simulator's clock; without one (a real robot's driver) the system time.
+        clock_now = self.clock_now or time.time()
+        if stamp > clock_now + FUTURE_TOLERANCE:
             return self.reject(f'odometry from the future (stamp {stamp:.3f} s, clock '
                                f'{clock_now:.3f} s)')
         own = RobotState(self.robot_id, msg.x, msg.y,
@@ -230,6 +246,17 @@ class CoverageAgent(Node):
         self.pending = (own, tick, time.monotonic() + wait, interval)
         self.awaiting = None
         self.try_step()
+        return None
+
+    def on_clock_data(self, data: bytes) -> None:
+        """The simulator's /clock (serialized rosgraph_msgs/Clock)."""
+        self.on_clock(decode_clock(data))
+
+    def on_clock(self, seconds: float | None) -> None:
+        """The newest sim time (None: the bytes were not a Clock; rejected and counted)."""
+        if seconds is None or not math.isfinite(seconds):
+            return self.reject('malformed clock', 'malformed')
+        self.clock_now = seconds
         return None
 
     def on_state_data(self, data: bytes) -> None:

@@ -7,11 +7,13 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from coverage_agents.ros_math import split_seconds
 
 AGENT_STATES_TOPIC = '/coverage/agent_states'
+CLOCK_TOPIC = '/clock'
 STATUS_TOPIC = '/coverage/status'
 MARKERS_TOPIC = '/coverage/markers'
 SCENARIO_TOPIC = '/coverage/scenario'
@@ -48,6 +50,12 @@ STREAM_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: A reader of /clock as rclpy's own TimeSource has it: only the newest matters.
+CLOCK_READER = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+#: For nodes that read /clock raw themselves (the agents): with use_sim_time, rclpy's
+#: TimeSource would also receive every /clock and build a message object of it (a tenth of
+#: an agent's Python time per tick at N = 20) for a ROS clock the node does not use.
+NO_SIM_TIME = Parameter('use_sim_time', value=False)
 STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)

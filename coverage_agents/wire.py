@@ -18,8 +18,8 @@ None: the caller rejects and counts the message. No exception escapes for any in
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import NamedTuple, TypeVar
 
 from coverage_agents.ros_math import split_seconds
 
@@ -109,6 +109,20 @@ def _stamp(r: _Reader) -> float:
     return float(sec) + 1e-9 * float(nanosec)
 
 
+_T = TypeVar('_T')
+
+
+def _decoded(data: bytes, read: Callable[[_Reader], _T]) -> _T | None:
+    """``read`` applied to a reader over ``data``; None when the bytes are malformed."""
+    r = _reader(data)
+    if r is None:
+        return None
+    try:
+        return read(r)
+    except (IndexError, struct.error, UnicodeDecodeError):
+        return None
+
+
 _LE = b'\x00\x01'                  # the encapsulation rclpy writes here: CDR little endian
 _STAMP_LEN = struct.Struct('<iII')    # header stamp and the length of its frame_id
 _ID_LEN = struct.Struct('<II')        # robot_id and the length of the name
@@ -122,37 +136,40 @@ def _string_at(data: bytes, pos: int, n: int) -> str:
     return data[pos:pos + n - 1].decode('utf-8')
 
 
-def decode_agent_state(data: bytes) -> StateFields | None:
-    """The AgentState serialized in ``data``, or None when the bytes are not one."""
-    if data[:2] == _LE:   # the usual case, with precompiled layouts (3 us instead of 12)
-        try:
-            sec, nanosec, n = _STAMP_LEN.unpack_from(data, 4)
-            frame_id = _string_at(data, 16, n)
-            pos = 16 + n
-            pos += (-pos) % 4
-            robot_id, n = _ID_LEN.unpack_from(data, pos)
-            name = _string_at(data, pos + 8, n)
-            pos += 8 + n
-            pos += (4 - pos) % 8
-            tick, x, y, theta, v, w, radius = _STATE_TAIL.unpack_from(data, pos)
-        except (IndexError, struct.error, UnicodeDecodeError):
-            return None
-        return StateFields(float(sec) + 1e-9 * float(nanosec), frame_id, robot_id, name, tick,
-                           x, y, theta, v, w, radius)
-    r = _reader(data)
-    if r is None:
-        return None
-    try:
-        stamp = _stamp(r)
-        frame_id = r.string()
-        (robot_id,) = r.unpack('I', 4)
-        name = r.string()
-        (tick,) = r.unpack('Q', 8)
-        x, y, theta, v, w, radius = (float(c) for c in r.unpack('d', 8, 6))
-    except (IndexError, struct.error, UnicodeDecodeError):
-        return None
+def _state_little_endian(data: bytes) -> StateFields:
+    """An AgentState in little-endian CDR, with precompiled layouts (3 us instead of 12)."""
+    sec, nanosec, n = _STAMP_LEN.unpack_from(data, 4)
+    frame_id = _string_at(data, 16, n)
+    pos = 16 + n
+    pos += (-pos) % 4
+    robot_id, n = _ID_LEN.unpack_from(data, pos)
+    name = _string_at(data, pos + 8, n)
+    pos += 8 + n
+    pos += (4 - pos) % 8
+    tick, x, y, theta, v, w, radius = _STATE_TAIL.unpack_from(data, pos)
+    return StateFields(float(sec) + 1e-9 * float(nanosec), frame_id, robot_id, name, tick, x, y,
+                       theta, v, w, radius)
+
+
+def _state(r: _Reader) -> StateFields:
+    stamp = _stamp(r)
+    frame_id = r.string()
+    (robot_id,) = r.unpack('I', 4)
+    name = r.string()
+    (tick,) = r.unpack('Q', 8)
+    x, y, theta, v, w, radius = (float(c) for c in r.unpack('d', 8, 6))
     return StateFields(stamp, frame_id, int(robot_id), name, int(tick), x, y, theta, v, w,
                        radius)
+
+
+def decode_agent_state(data: bytes) -> StateFields | None:
+    """The AgentState serialized in ``data``, or None when the bytes are not one."""
+    if data[:2] == _LE:   # the usual case
+        try:
+            return _state_little_endian(data)
+        except (IndexError, struct.error, UnicodeDecodeError):
+            return None
+    return _decoded(data, _state)
 
 
 class CellFields(NamedTuple):
@@ -165,79 +182,70 @@ class CellFields(NamedTuple):
     centroid: tuple[float, float]
 
 
-def decode_status_cell(data: bytes) -> CellFields | None:
-    """The cell and centroid of the CoverageStatus serialized in ``data``, or None when the
-    bytes are not one (the fields after the centroid are not read).
-    """
-    r = _reader(data)
-    if r is None:
-        return None
-    try:
-        stamp = _stamp(r)
-        frame_id = r.string()
-        (robot_id,) = r.unpack('I', 4)
-        r.skip(8, 1)                    # tick
-        (count,) = r.unpack('I', 4)
-        if count > MAX_VERTICES:
-            return None
-        flat = r.unpack('f', 4, 3 * int(count))
-        r.skip(8, 1)                    # cell_mass
-        cx, cy, _cz = r.unpack('d', 8, 3)
-    except (IndexError, struct.error, UnicodeDecodeError):
-        return None
+def _cell(r: _Reader) -> CellFields:
+    stamp = _stamp(r)
+    frame_id = r.string()
+    (robot_id,) = r.unpack('I', 4)
+    r.skip(8, 1)                    # tick
+    (count,) = r.unpack('I', 4)
+    if count > MAX_VERTICES:
+        raise IndexError('too many vertices')
+    flat = r.unpack('f', 4, 3 * int(count))
+    r.skip(8, 1)                    # cell_mass
+    cx, cy, _cz = r.unpack('d', 8, 3)
     polygon = [(float(flat[k]), float(flat[k + 1])) for k in range(0, len(flat), 3)]
     return CellFields(stamp, frame_id, int(robot_id), polygon, (float(cx), float(cy)))
 
 
+def decode_status_cell(data: bytes) -> CellFields | None:
+    """The cell and centroid of the CoverageStatus serialized in ``data``, or None when the
+    bytes are not one (the fields after the centroid are not read).
+    """
+    return _decoded(data, _cell)
+
+
+def decode_clock(data: bytes) -> float | None:
+    """The time [s] of the rosgraph_msgs/Clock in ``data``, or None."""
+    return _decoded(data, _stamp)
+
+
+def _header_then(r: _Reader, count: int) -> tuple[float, tuple[float, ...]]:
+    """The stamp of a header (its frame id skipped) and the ``count`` float64 after it."""
+    stamp = _stamp(r)
+    r.string()                      # frame_id
+    return stamp, tuple(float(c) for c in r.unpack('d', 8, count))
+
+
 def decode_wheel_torques(data: bytes) -> tuple[float, float, float] | None:
     """(stamp [s], right, left) of the coverage_msgs/WheelTorques in ``data``, or None."""
-    r = _reader(data)
-    if r is None:
-        return None
-    try:
-        stamp = _stamp(r)
-        r.string()                      # frame_id
-        right, left = (float(c) for c in r.unpack('d', 8, 2))
-    except (IndexError, struct.error, UnicodeDecodeError):
-        return None
-    return stamp, right, left
+    msg = _decoded(data, lambda r: _header_then(r, 2))
+    return None if msg is None else (msg[0], msg[1][0], msg[1][1])
 
 
 def decode_twist_stamped(data: bytes) -> tuple[float, tuple[float, ...]] | None:
     """(stamp [s], (linear x y z, angular x y z)) of the geometry_msgs/TwistStamped in
     ``data``, or None.
     """
-    r = _reader(data)
-    if r is None:
-        return None
-    try:
-        stamp = _stamp(r)
-        r.string()                      # frame_id
-        twist = tuple(float(c) for c in r.unpack('d', 8, 6))
-    except (IndexError, struct.error, UnicodeDecodeError):
-        return None
-    return stamp, twist
+    return _decoded(data, lambda r: _header_then(r, 6))
+
+
+def _odometry(r: _Reader) -> OdometryFields:
+    stamp = _stamp(r)
+    frame_id = r.string()
+    r.string()                      # child_frame_id
+    x, y, _z, qx, qy, qz, qw = (float(c) for c in r.unpack('d', 8, 7))
+    r.skip(8, 36)                   # pose covariance
+    lin = r.unpack('d', 8, 3)
+    ang = r.unpack('d', 8, 3)
+    r.skip(8, 36)                   # twist covariance
+    return OdometryFields(stamp, frame_id, x, y, qx, qy, qz, qw, float(lin[0]), float(ang[2]))
 
 
 def decode_odometry(data: bytes) -> OdometryFields | None:
     """The Odometry serialized in ``data`` (pose and twist, covariances skipped), or None
     when the bytes are not one.
     """
-    r = _reader(data)
-    if r is None:
-        return None
-    try:
-        stamp = _stamp(r)
-        frame_id = r.string()
-        r.string()                      # child_frame_id
-        x, y, _z, qx, qy, qz, qw = (float(c) for c in r.unpack('d', 8, 7))
-        r.skip(8, 36)                   # pose covariance
-        lin = r.unpack('d', 8, 3)
-        ang = r.unpack('d', 8, 3)
-        r.skip(8, 36)                   # twist covariance
-    except (IndexError, struct.error, UnicodeDecodeError):
-        return None
-    return OdometryFields(stamp, frame_id, x, y, qx, qy, qz, qw, float(lin[0]), float(ang[2]))
+    return _decoded(data, _odometry)
 
 
 # -- encoding ---------------------------------------------------------------------------------

@@ -211,8 +211,9 @@ def node_commands(scenario: Scenario, out: Path, paths: dict[str, Path],
         rec += ['-p', f'command_interface:={scenario.command_interface}']
     if scenario_in_bag:
         rec += ['-p', f'scenario_file:={out / "scenario.yaml"}']
-    commands = [NodeCommand('recorder', 'recorder', RECORDER_MODULE, 'recorder',
-                            (*rec, '-p', 'use_sim_time:=true'))]
+    # The recorder stamps messages with the wall clock and never reads ROS time: no
+    # use_sim_time, whose TimeSource would build a message of every /clock it also records.
+    commands = [NodeCommand('recorder', 'recorder', RECORDER_MODULE, 'recorder', tuple(rec))]
     commands += [agent_command(ids, paths['agents'], robots_per_process > 1)
                  for ids in agent_groups(n, robots_per_process)]
     if markers:
