@@ -112,6 +112,8 @@ class CoverageAgent(Node):
         self.robot_id = self.config.robot_id
         self.name = robot_name(self.robot_id)
         self.expected = set(range(int(extra['expected_robots']))) - {self.robot_id}
+        # The highest id of the team (None: the team is whoever is heard), for every state.
+        self.team_max = max(self.expected | {self.robot_id}) if self.expected else None
         self.neighbour_timeout = float(extra['neighbour_timeout'])
         self.first_tick_timeout = max(float(extra['first_tick_timeout']), self.neighbour_timeout)
         self.odom_timeout = float(extra['odom_timeout'])
@@ -282,9 +284,9 @@ class CoverageAgent(Node):
                                 msg.radius)
         if problem:
             return self.reject(f'agent state of robot {msg.robot_id}: {problem}', 'absurd')
-        if self.expected and msg.robot_id > max(self.expected | {self.robot_id}):
+        if self.team_max is not None and msg.robot_id > self.team_max:
             return self.reject(f'agent state of unknown robot {msg.robot_id} (the team is '
-                               f'0..{max(self.expected | {self.robot_id})})', 'unknown')
+                               f'0..{self.team_max})', 'unknown')
         if msg.robot_id == self.robot_id:
             echo = self.own_published.get(stamp) == (msg.x, msg.y)
             earlier_life = self.first_odom_stamp is None or stamp < self.first_odom_stamp
