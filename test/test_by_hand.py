@@ -30,9 +30,10 @@ def test_nodes_started_from_coverage_params_record_what_coverage_run_records(tmp
     assert [c.split()[3] for c in ros2] == ['recorder', 'agent', 'agent', 'agent', 'simulator']
     assert [c[0] for c in direct] == [str(executable(c.split()[3])) for c in ros2]
     # The recorder without the scenario: a bag recorded by hand may not carry it.
-    recorder = [a for a in direct[0] if not a.startswith('scenario_file:=')]
-    recorder = [a for k, a in enumerate(recorder)
-                if not (a == '-p' and k + 1 < len(recorder) and recorder[k + 1] == '-p')]
+    recorder = [a for k, a in enumerate(direct[0])
+                if not a.startswith('scenario_file:=') and
+                not (a == '-p' and direct[0][k + 1:k + 2] and
+                     direct[0][k + 1].startswith('scenario_file:='))]
     domain = private_domain()
     procs = []
     try:
