@@ -20,11 +20,12 @@ import sys
 import time
 
 from coverage_msgs.msg import AgentState, CoverageStatus, WheelTorques
-from geometry_msgs.msg import Point, Point32, TwistStamped
+from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 from coverage_agents.agent_core import AgentCore, RobotState, StepResult
 from coverage_agents.config import (
@@ -35,21 +36,33 @@ from coverage_agents.config import (
 )
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
+    CLOCK_READER,
+    CLOCK_TOPIC,
     FIRST_TICK_TIMEOUT,
+    NO_SIM_TIME,
     RELIABLE,
     STATES_QOS,
     STATUS_TOPIC,
     STREAM_LATCHED,
     declare,
+    end_process,
     robot_name,
     run_node,
-    to_time,
 )
 from coverage_agents.ros_math import quaternion_to_yaw, tick_of
 from coverage_agents.validation import state_problem
-from coverage_agents.wire import StateFields, decode_agent_state, decode_odometry
+from coverage_agents.wire import (
+    StateFields,
+    decode_agent_state,
+    decode_clock,
+    decode_odometry,
+    encode_agent_state,
+    encode_coverage_status,
+    encode_twist_stamped,
+    encode_wheel_torques,
+)
 
-#: How far [s, sim time] an odometry stamp may lead the node's clock (/clock).
+#: How far [s, sim time] an odometry stamp may lead the simulator's clock (/clock).
 FUTURE_TOLERANCE = 1.0
 #: How many of its own published states an agent remembers to recognise their echoes.
 OWN_ECHO_TICKS = 200
@@ -75,10 +88,17 @@ class CoverageAgent(Node):
     def __init__(self, *, namespace: str | None = None, robot_id: int | None = None,
                  subscribe_states: bool = True) -> None:
         """``namespace``/``robot_id`` override the command line (container mode);
-        ``subscribe_states=False`` leaves the reception of /coverage/agent_states to the
-        container, which hands every message to each of its agents (:meth:`on_state`).
+        ``subscribe_states=False`` leaves the reception of /coverage/agent_states and /clock
+        to the container, which hands every message to each of its agents (:meth:`on_state`,
+        :meth:`on_clock`).
+
+        The agent's ROS clock is not used (``use_sim_time`` is held false, see NO_SIM_TIME):
+        the only time it reads is the simulator's /clock for the future-stamp check of its
+        odometry, which it decodes itself.
         """
-        overrides = [] if robot_id is None else [Parameter('robot_id', value=robot_id)]
+        overrides = [NO_SIM_TIME]
+        if robot_id is not None:
+            overrides.append(Parameter('robot_id', value=robot_id))
         if namespace is None:
             super().__init__('agent', parameter_overrides=overrides)
         else:
@@ -92,6 +112,8 @@ class CoverageAgent(Node):
         self.robot_id = self.config.robot_id
         self.name = robot_name(self.robot_id)
         self.expected = set(range(int(extra['expected_robots']))) - {self.robot_id}
+        # The highest id of the team (None: the team is whoever is heard), for every state.
+        self.team_max = max(self.expected | {self.robot_id}) if self.expected else None
         self.neighbour_timeout = float(extra['neighbour_timeout'])
         self.first_tick_timeout = max(float(extra['first_tick_timeout']), self.neighbour_timeout)
         self.odom_timeout = float(extra['odom_timeout'])
@@ -108,7 +130,7 @@ class CoverageAgent(Node):
         self.neighbours: dict[int, RobotState] = {}
         self.absent: set[int] = set()
         self.pending: tuple[RobotState, int, float, float] | None = None
-        self.state_after_step: AgentState | None = None
+        self.state_after_step: bytes | None = None   # serialized (coverage_agents.wire)
         self.awaiting: set[int] | None = None   # robots still awaited for the pending tick
         self.last_odom_stamp = -math.inf
         self.first_odom_stamp: float | None = None
@@ -120,7 +142,7 @@ class CoverageAgent(Node):
         self.last_odom_wall: float | None = None
         self.rejected = 0
         self.last_warning: dict[str, float] = {}
-        self.exit_code: int | None = None   # set: run_node ends the process with it
+        self.exit_code: int | None = None   # set by end_process: run_node ends with it
         # The command: wheel torques, or for a velocity-commanded robot (v_d, w_d) on cmd_vel
         # (diff_drive_controller's default topic in Jazzy).
         self.command_pub = self.create_publisher(
@@ -133,9 +155,12 @@ class CoverageAgent(Node):
         # Raw subscriptions: the two messages of every tick are decoded by coverage_agents.wire
         # (a few us) instead of rclpy building message objects (43 us and 270 us).
         self.create_subscription(Odometry, 'odom', self.on_odom, RELIABLE, raw=True)
+        self.clock_now = 0.0   # newest /clock [s, sim time]; 0: none heard (a real robot)
         if subscribe_states:
             self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state_data,
                                      STATES_QOS, raw=True)
+            self.create_subscription(ClockMsg, CLOCK_TOPIC, self.on_clock_data, CLOCK_READER,
+                                     raw=True)
         # Wall-clock timers, few wake-ups: every idle wake-up of an rclpy executor costs
         # milliseconds of Python, and N agents share two cores. The neighbour deadline timer
         # runs only while a step waits; the watchdog checks the odometry a few times per
@@ -144,6 +169,7 @@ class CoverageAgent(Node):
         self.deadline_timer = self.create_timer(max(self.neighbour_timeout, 1e-3),
                                                 self.on_deadline, clock=steady)
         self.deadline_timer.cancel()
+        self.deadline_armed = False   # mirrors the timer (is_canceled() costs a lock and a call)
         if self.odom_timeout > 0:
             self.create_timer(min(1.0, max(0.05, self.odom_timeout / 4)), self.on_watchdog,
                               clock=steady)
@@ -185,8 +211,9 @@ class CoverageAgent(Node):
         if stamp <= self.last_odom_stamp:
             return self.reject(f'odometry from the past (stamp {stamp:.3f} s <= '
                                f'{self.last_odom_stamp:.3f} s)')
-        clock_now = self.get_clock().now().nanoseconds * 1e-9
-        if clock_now > 0.0 and stamp > clock_now + FUTURE_TOLERANCE:
+        # The simulator's clock; without one (a real robot's driver) the system time.
+        clock_now = self.clock_now or time.time()
+        if stamp > clock_now + FUTURE_TOLERANCE:
             return self.reject(f'odometry from the future (stamp {stamp:.3f} s, clock '
                                f'{clock_now:.3f} s)')
         own = RobotState(self.robot_id, msg.x, msg.y,
@@ -206,14 +233,8 @@ class CoverageAgent(Node):
             self.awaiting = None
             return self.publish(own, tick, self.core.brake(own, f'own odometry: {problem}'),
                                 interval)
-        state = AgentState()
-        state.header.stamp = to_time(stamp)
-        state.header.frame_id = self.config.frame_id
-        state.robot_id = self.robot_id
-        state.name = self.name
-        state.tick = tick
-        state.x, state.y, state.theta = own.x, own.y, own.theta
-        state.v, state.w, state.radius = own.v, own.w, own.radius
+        state = encode_agent_state(stamp, self.config.frame_id, self.robot_id, self.name, tick,
+                                   own.x, own.y, own.theta, own.v, own.w, own.radius)
         self.own_published[stamp] = (own.x, own.y)
         while len(self.own_published) > OWN_ECHO_TICKS:
             self.own_published.popitem(last=False)
@@ -231,6 +252,17 @@ class CoverageAgent(Node):
         self.pending = (own, tick, time.monotonic() + wait, interval)
         self.awaiting = None
         self.try_step()
+        return None
+
+    def on_clock_data(self, data: bytes) -> None:
+        """The simulator's /clock (serialized rosgraph_msgs/Clock)."""
+        self.on_clock(decode_clock(data))
+
+    def on_clock(self, seconds: float | None) -> None:
+        """The newest sim time (None: the bytes were not a Clock; rejected and counted)."""
+        if seconds is None or not math.isfinite(seconds):
+            return self.reject('malformed clock', 'malformed')
+        self.clock_now = seconds
         return None
 
     def on_state_data(self, data: bytes) -> None:
@@ -256,9 +288,9 @@ class CoverageAgent(Node):
                                 msg.radius)
         if problem:
             return self.reject(f'agent state of robot {msg.robot_id}: {problem}', 'absurd')
-        if self.expected and msg.robot_id > max(self.expected | {self.robot_id}):
+        if self.team_max is not None and msg.robot_id > self.team_max:
             return self.reject(f'agent state of unknown robot {msg.robot_id} (the team is '
-                               f'0..{max(self.expected | {self.robot_id})})', 'unknown')
+                               f'0..{self.team_max})', 'unknown')
         if msg.robot_id == self.robot_id:
             echo = self.own_published.get(stamp) == (msg.x, msg.y)
             earlier_life = self.first_odom_stamp is None or stamp < self.first_odom_stamp
@@ -312,6 +344,7 @@ class CoverageAgent(Node):
                 time.monotonic() < self.pending[2] - 0.5 * self.neighbour_timeout:
             return   # the first tick's wait: the timer fires again one period later
         self.deadline_timer.cancel()
+        self.deadline_armed = False
         self.try_step(deadline_passed=True)
 
     def on_watchdog(self) -> None:
@@ -320,7 +353,7 @@ class CoverageAgent(Node):
                 time.monotonic() - self.last_odom_wall > self.odom_timeout:
             self.get_logger().error(f'no odometry for {self.odom_timeout:.1f} s: the simulator '
                                     f'(or the robot driver) is gone; exiting')
-            self.exit_code = 3
+            end_process(self, 3)
 
     # -- step -------------------------------------------------------------------------------
     def try_step(self, deadline_passed: bool = False) -> None:
@@ -338,10 +371,13 @@ class CoverageAgent(Node):
                              tick_of(self.neighbours[j].stamp, self.config.control_rate) < tick}
         missing = self.awaiting
         if missing and not deadline_passed and time.monotonic() < deadline:
-            if self.deadline_timer.is_canceled():
+            if not self.deadline_armed:
                 self.deadline_timer.reset()   # fires neighbour_timeout from now
+                self.deadline_armed = True
             return
-        self.deadline_timer.cancel()
+        if self.deadline_armed:
+            self.deadline_timer.cancel()
+            self.deadline_armed = False
         if missing and self.neighbour_timeout > 0:
             self.absent.update(missing)
             waited = self.first_tick_timeout if own.stamp == self.first_odom_stamp else \
@@ -374,52 +410,37 @@ class CoverageAgent(Node):
         """Send the command and the diagnostics of a step (``interval`` [s]: the measured
         time since the previous odometry, inf for the first).
         """
-        stamp = to_time(own.stamp)
+        # Serialized here (coverage_agents.wire): a few us instead of building rclpy messages.
+        frame = f'{self.name}/base_link'
         if self.config.command_interface == 'velocity':
-            twist = TwistStamped()
-            twist.header.stamp = stamp
-            twist.header.frame_id = f'{self.name}/base_link'
-            twist.twist.linear.x, twist.twist.angular.z = result.command.v, result.command.w
-            if not (math.isfinite(result.command.v) and math.isfinite(result.command.w)):
+            v, w = result.command.v, result.command.w
+            if not (math.isfinite(v) and math.isfinite(w)):
                 self.get_logger().error(f'tick {tick}: non-finite velocity command; sending '
                                         f'zero')
-                twist.twist.linear.x = twist.twist.angular.z = 0.0
-            self.command_pub.publish(twist)
+                v = w = 0.0
+            self.command_pub.publish(encode_twist_stamped(own.stamp, frame, v, w))
         else:
-            cmd = WheelTorques()
-            cmd.header.stamp = stamp
-            cmd.header.frame_id = f'{self.name}/base_link'
-            cmd.right, cmd.left = result.tau_right, result.tau_left
-            if not (math.isfinite(cmd.right) and math.isfinite(cmd.left)):
+            right, left = result.tau_right, result.tau_left
+            if not (math.isfinite(right) and math.isfinite(left)):
                 self.get_logger().error(f'tick {tick}: non-finite torque; sending zero')
-                cmd.right = cmd.left = 0.0
-            self.command_pub.publish(cmd)
+                right = left = 0.0
+            self.command_pub.publish(encode_wheel_torques(own.stamp, frame, right, left))
         if self.state_after_step is not None:
             self.state_pub.publish(self.state_after_step)
             self.state_after_step = None
-        status = CoverageStatus()
-        status.header.stamp = stamp
-        status.header.frame_id = self.config.frame_id
-        status.robot_id = self.robot_id
-        status.tick = tick
-        status.cell.points = [Point32(x=float(x), y=float(y), z=0.0)
-                              for x, y in result.cell.polygon]
-        status.cell_mass = result.moments.mass
-        status.centroid = Point(x=result.target[0], y=result.target[1], z=0.0)
-        status.position_error = result.position_error
-        status.cell_cost = result.moments.cost
-        status.neighbour_count = result.neighbour_count
-        status.cell_exact = result.cell.exact
-        status.v_desired, status.w_desired = result.command.v, result.command.w
-        status.repulsing_neighbours = result.repulsing
-        status.compute_time = result.compute_time
-        status.rejected_messages = self.rejected
-        status.braking = result.braking
-        status.step_interval = interval if math.isfinite(interval) else 0.0
         ages = [own.stamp - s.stamp for s in self.neighbours.values()
                 if own.stamp - s.stamp <= self.config.staleness]
-        status.max_neighbour_age = max(ages) if ages else 0.0
-        self.status_pub.publish(status)
+        self.status_pub.publish(encode_coverage_status(
+            stamp=own.stamp, frame_id=self.config.frame_id, robot_id=self.robot_id, tick=tick,
+            polygon=result.cell.polygon, cell_mass=result.moments.mass,
+            centroid=(result.target[0], result.target[1]),
+            position_error=result.position_error, cell_cost=result.moments.cost,
+            neighbour_count=result.neighbour_count, cell_exact=result.cell.exact,
+            v_desired=result.command.v, w_desired=result.command.w,
+            repulsing_neighbours=result.repulsing, compute_time=result.compute_time,
+            rejected_messages=self.rejected, braking=result.braking,
+            step_interval=interval if math.isfinite(interval) else 0.0,
+            max_neighbour_age=max(ages) if ages else 0.0))
 
 
 def main(args: list[str] | None = None) -> int:
