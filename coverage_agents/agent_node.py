@@ -135,6 +135,7 @@ class CoverageAgent(Node):
         self.last_odom_stamp = -math.inf
         self.first_odom_stamp: float | None = None
         self.first_odom_wall = math.inf
+        self.team_heard = False   # real time: every expected robot heard (or given up on)
         # The states this agent published, by stamp: its own echoes, whenever they arrive,
         # are not another robot claiming its id (bounded: the last OWN_ECHO_TICKS ticks).
         self.own_published: collections.OrderedDict[float, tuple[float, float]] = \
@@ -245,11 +246,7 @@ class CoverageAgent(Node):
             self.state_pub.publish(state)
         else:
             self.state_after_step = state
-        # Lockstep: the first step waits longer (discovery may still be matching); real
-        # time never waits (try_step brakes until the team is heard).
-        wait = self.first_tick_timeout if stamp == self.first_odom_stamp and \
-            self.neighbour_timeout > 0 else self.neighbour_timeout
-        self.pending = (own, tick, time.monotonic() + wait, interval)
+        self.pending = (own, tick, time.monotonic() + self.neighbour_wait(stamp), interval)
         self.awaiting = None
         self.try_step()
         return None
@@ -335,6 +332,16 @@ class CoverageAgent(Node):
         while self.delayed and self.delayed[0][0] <= now:
             self.accept(self.delayed.popleft()[1])
 
+    def neighbour_wait(self, stamp: float) -> float:
+        """Wall seconds the step of the odometry stamped ``stamp`` waits for its neighbours:
+        ``neighbour_timeout``, or in lockstep for the first step ``first_tick_timeout``
+        (discovery may still be matching); real time never waits (0; try_step brakes until
+        the team is heard instead).
+        """
+        if stamp == self.first_odom_stamp and self.neighbour_timeout > 0:
+            return self.first_tick_timeout
+        return self.neighbour_timeout
+
     def on_deadline(self) -> None:
         """The neighbour wait of the pending step is over (the timer is the deadline: a
         re-check of the clock could re-arm it for a whole period if it fired a hair early),
@@ -380,25 +387,27 @@ class CoverageAgent(Node):
             self.deadline_armed = False
         if missing and self.neighbour_timeout > 0:
             self.absent.update(missing)
-            waited = self.first_tick_timeout if own.stamp == self.first_odom_stamp else \
-                self.neighbour_timeout
             self.get_logger().warning(f'tick {tick}: no state from robot(s) {sorted(missing)} '
-                                      f'within {waited} s; not waiting for them until they '
-                                      f'are heard again')
+                                      f'within {self.neighbour_wait(own.stamp)} s; not '
+                                      f'waiting for them until they are heard again')
         self.awaiting = None
         self.pending = None
-        unheard = self.expected - set(self.neighbours) - self.absent
-        if unheard and self.neighbour_timeout == 0.0:
+        if not self.team_heard:
             # Real time: never drive blind. A robot that has not yet heard every team mate
             # (at start-up, discovery may still be matching) stands still, for at most
             # first_tick_timeout; a robot 4 mm away it does not know of would be hit.
-            if time.monotonic() - self.first_odom_wall < self.first_tick_timeout:
-                reason = f'waiting for the first states of robot(s) {sorted(unheard)}'
-                return self.publish(own, tick, self.core.brake(own, reason), interval)
-            self.absent.update(unheard)
-            self.get_logger().warning(f'no state from robot(s) {sorted(unheard)} within '
-                                      f'{self.first_tick_timeout} s of the first odometry; '
-                                      f'covering without them until they are heard')
+            # (Heard robots stay in self.neighbours, so once every one is, it stays so.)
+            unheard = self.expected - set(self.neighbours) - self.absent
+            if unheard and self.neighbour_timeout == 0.0:
+                if time.monotonic() - self.first_odom_wall < self.first_tick_timeout:
+                    reason = f'waiting for the first states of robot(s) {sorted(unheard)}'
+                    return self.publish(own, tick, self.core.brake(own, reason), interval)
+                self.absent.update(unheard)
+                self.get_logger().warning(f'no state from robot(s) {sorted(unheard)} within '
+                                          f'{self.first_tick_timeout} s of the first '
+                                          f'odometry; covering without them until they are '
+                                          f'heard')
+            self.team_heard = True
         result = self.core.step(own, list(self.neighbours.values()), own.stamp,
                                 dt=interval if math.isfinite(interval) else None)
         if result.braking:

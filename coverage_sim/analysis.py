@@ -180,16 +180,25 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None) -> RunDa
         warnings.append(f"{path}: {len(ticks) - len(complete)} tick(s) without every robot's "
                         f'odometry left out')
     states = np.array([[odom[(k, i)] for i in range(n)] for k in complete])
-    cmd = np.array([[commands.get((k, i), (math.nan, math.nan)) for i in range(n)]
-                    for k in complete])
-    nan = np.full_like(cmd, math.nan)
-    tq, vel = (cmd, None) if interface == 'torque' else (nan, cmd)
+    tq, vel = command_arrays(interface, np.array(
+        [[commands.get((k, i), (math.nan, math.nan)) for i in range(n)] for k in complete]))
     live = np.ones((len(complete), n), dtype=bool)
     for row, k in enumerate(complete):
         live[row, dropped_at.get(k, [])] = False
     return RunData(scenario=scenario, t=np.array(complete) / rate, states=states, torques=tq,
                    topic_counts=counts, warnings=warnings, live=live, rejected=check.rejected,
                    sim_status=last_status, velocity_commands=vel)
+
+
+def command_arrays(interface: str, commands: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """RunData's ``torques`` and ``velocity_commands`` from the (T, n, 2) commands of a team
+    with ``interface``: torque robots have no velocity commands (None), velocity robots no
+    torques (all NaN).
+    """
+    if interface == 'torque':
+        return commands, None
+    return np.full_like(commands, math.nan), commands
 
 
 class SampleCheck:

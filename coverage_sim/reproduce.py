@@ -23,6 +23,7 @@ import numpy as np
 from coverage_sim.analysis import (
     Metrics,
     RunData,
+    command_arrays,
     compute_metrics,
     read_bag,
     run_facts,
@@ -45,13 +46,12 @@ def reference_run(scenario: Scenario) -> RunData:
     from coverage_sim.reference import simulate
     res = simulate(scenario, metrics_every=10 ** 9)   # metrics come from compute_metrics
     n = scenario.n_robots
-    pad = np.full((1, n, 2), math.nan)
-    if scenario.command_interface == 'velocity':
-        return RunData(scenario=scenario, t=res.t, states=res.states,
-                       torques=np.full((len(res.t), n, 2), math.nan), topic_counts={},
-                       warnings=[], velocity_commands=np.concatenate([res.commands, pad]))
-    return RunData(scenario=scenario, t=res.t, states=res.states,
-                   torques=np.concatenate([res.torques, pad]), topic_counts={}, warnings=[])
+    interface = scenario.command_interface
+    sent = res.torques if interface == 'torque' else res.commands
+    torques, velocities = command_arrays(
+        interface, np.concatenate([sent, np.full((1, n, 2), math.nan)]))
+    return RunData(scenario=scenario, t=res.t, states=res.states, torques=torques,
+                   topic_counts={}, warnings=[], velocity_commands=velocities)
 
 
 @dataclass

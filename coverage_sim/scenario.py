@@ -225,10 +225,10 @@ def resolve(raw: dict[str, Any]) -> Scenario:
                   minimum=0.0)
     limit_v = _number(robot.get('max_speed', 0.0), 'robot.max_speed', minimum=0.0)
     limit_w = _number(robot.get('max_yaw_rate', 0.0), 'robot.max_yaw_rate', minimum=0.0)
-    if interface == 'torque':
-        for key in sorted(set(robot) & (ROBOT_INTERFACE_KEYS - {'command_interface'})):
-            raise ScenarioError(f'robot.{key} is for velocity-commanded robots; this team is '
-                                f'torque-commanded (robot.command_interface)')
+    velocity_only = sorted(set(robot) & (ROBOT_INTERFACE_KEYS - {'command_interface'}))
+    if interface == 'torque' and velocity_only:
+        raise ScenarioError(f'robot.{velocity_only[0]} is for velocity-commanded robots; this '
+                            f'team is torque-commanded (robot.command_interface)')
     defaults = {'radius': 0.08, 'mass': 1.0, 'inertia': 0.5, 'wheel_radius': 0.03,
                 'half_wheelbase': 0.0, 'friction_v': 0.0, 'friction_w': 0.0}
     rp = {k: _number(robot.get(k, d), f'robot.{k}',
