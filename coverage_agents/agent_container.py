@@ -2,9 +2,11 @@
 
 Each agent is still its own rclpy Node with its own namespace (/robot_<id>) and parameters
 (the shared --params-file, plus its robot_id). The process has one DDS participant, so the
-container subscribes once to /coverage/agent_states (and /clock) and hands every message to
-each of its agents; each agent then filters it exactly as it would alone (staleness, communication
-range, its own id), so what an agent knows does not depend on how many share its process.
+container subscribes once to /coverage/agent_states (and /clock). A state is checked once, as
+each agent would check it alone (:func:`received_state_problem`, its own id, its clock, older
+than the one known), and kept in one table its agents share; when an agent injects faults of
+its own (dropped or delayed states), each agent gets every state itself. What an agent knows
+does not depend on how many share its process (test: the same lockstep run at K = 1 and 2).
 
 ``agent_container --ros-args --params-file agents.yaml -p robot_ids:=[0,1,2]``
 """
@@ -17,6 +19,7 @@ from coverage_msgs.msg import AgentState
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
+from coverage_agents.agent_core import RobotState
 from coverage_agents.agent_node import CoverageAgent
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
@@ -28,11 +31,12 @@ from coverage_agents.ros_common import (
     robot_name,
     run_node,
 )
+from coverage_agents.validation import received_state_problem
 from coverage_agents.wire import decode_agent_state, decode_clock
 
 
 class AgentContainer(Node):
-    """Hosts the agents of ``robot_ids`` and fans the shared state topic out to them."""
+    """Hosts the agents of ``robot_ids`` and shares one reception of the state topic."""
 
     def __init__(self) -> None:
         super().__init__('agent_container', parameter_overrides=[NO_SIM_TIME])
@@ -42,16 +46,67 @@ class AgentContainer(Node):
         self.agents = [CoverageAgent(namespace=f'/{robot_name(int(i))}', robot_id=int(i),
                                      subscribe_states=False) for i in ids]
         self.hosted_nodes = self.agents
+        self.by_id = {agent.robot_id: agent for agent in self.agents}
+        # One table for all: when the agents check a state alike (one parameter file: the
+        # same frame, bounds, team and rate) and none injects faults of its own, the state is
+        # checked once and kept once, and each agent is only told (CoverageAgent.heard).
+        # At N = 100 in containers of 10, that is 100 checks per tick and process instead
+        # of 1,000. Otherwise every agent gets every state (CoverageAgent.on_state).
+        first = self.agents[0]
+        alike = {(a.config.frame_id, a.config.bounds, a.team_max, a.config.control_rate,
+                  a.config.staleness) for a in self.agents}
+        self.shared = len(alike) == 1 and \
+            all(a.drop_probability == 0.0 and a.delay == 0.0 for a in self.agents)
+        self.neighbours: dict[int, RobotState] = {}
+        if self.shared:
+            for agent in self.agents:
+                agent.neighbours = self.neighbours
+        self.frame_id, self.bounds = first.config.frame_id, first.config.bounds
+        self.team_max = first.team_max
         self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS,
                                  raw=True)
         self.create_subscription(Clock, CLOCK_TOPIC, self.on_clock, CLOCK_READER, raw=True)
-        self.get_logger().info(f'hosting robots {list(ids)}')
+        self.get_logger().info(f'hosting robots {list(ids)}' +
+                               ('' if self.shared else ' (each checks every state itself)'))
+
+    def reject(self, what: str, kind: str, but: int | None = None) -> None:
+        """A state every hosted agent rejects (but robot ``but``): each counts it, one logs."""
+        for agent in self.agents:
+            if agent.robot_id != but:
+                agent.reject(what, kind, log=agent is self.agents[0])
 
     def on_state(self, data: bytes) -> None:
-        """One reception, decoded once, every hosted agent."""
+        """One reception, decoded once; checked and kept once, or handed to every agent."""
         msg = decode_agent_state(data)
+        if not self.shared:
+            for agent in self.agents:
+                agent.on_state(msg)
+            return None
+        if msg is None:
+            return self.reject(f'malformed agent state ({len(data)} bytes)', 'malformed')
+        problem = received_state_problem(msg, self.frame_id, self.bounds, self.team_max)
+        if problem:
+            return self.reject(*problem)
+        robot_id = msg.robot_id
+        owner = self.by_id.get(robot_id)
+        if owner is not None:
+            owner.own_state(msg.stamp, msg.x, msg.y)
+        # The newest odometry of the process: its agents share one clock.
+        newest = max(agent.last_odom_stamp for agent in self.agents)
+        if self.agents[0].from_future(msg.stamp, newest):
+            return self.reject(f'agent state of robot {robot_id} from the future '
+                               f'({msg.stamp:.3f} s)', 'input', but=robot_id)
+        known = self.neighbours.get(robot_id)
+        if known is not None and msg.stamp < known.stamp:
+            return self.reject(f'agent state of robot {robot_id} older than the one known',
+                               'input', but=robot_id)
+        state = RobotState(robot_id, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius,
+                           msg.stamp)
+        self.neighbours[robot_id] = state
         for agent in self.agents:
-            agent.on_state(msg)
+            if agent is not owner:
+                agent.heard(state)
+        return None
 
     def on_clock(self, data: bytes) -> None:
         """The simulator's clock, decoded once, to every hosted agent."""

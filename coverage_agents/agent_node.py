@@ -50,7 +50,7 @@ from coverage_agents.ros_common import (
     run_node,
 )
 from coverage_agents.ros_math import quaternion_to_yaw, tick_of
-from coverage_agents.validation import state_problem
+from coverage_agents.validation import received_state_problem, state_problem
 from coverage_agents.wire import (
     StateFields,
     decode_agent_state,
@@ -89,8 +89,9 @@ class CoverageAgent(Node):
                  subscribe_states: bool = True) -> None:
         """``namespace``/``robot_id`` override the command line (container mode);
         ``subscribe_states=False`` leaves the reception of /coverage/agent_states and /clock
-        to the container, which hands every message to each of its agents (:meth:`on_state`,
-        :meth:`on_clock`).
+        to the container: it checks each state once and keeps it in a table its agents share
+        (then calls :meth:`heard`), or hands it to each agent's :meth:`on_state` when an
+        agent injects faults; and it hands each /clock to :meth:`on_clock`.
 
         The agent's ROS clock is not used (``use_sim_time`` is held false, see NO_SIM_TIME):
         the only time it reads is the simulator's /clock for the future-stamp check of its
@@ -182,11 +183,13 @@ class CoverageAgent(Node):
             f'rate={self.config.control_rate} Hz, waiting for odometry')
 
     # -- input ------------------------------------------------------------------------------
-    def reject(self, what: str, kind: str = 'input') -> None:
-        """Count and log a rejected input message, at most every 2 s per kind of fault."""
+    def reject(self, what: str, kind: str = 'input', log: bool = True) -> None:
+        """Count and log a rejected input message, at most every 2 s per kind of fault
+        (``log`` False: count only; a container logs a shared rejection once).
+        """
         self.rejected += 1
         now = time.monotonic()
-        if now - self.last_warning.get(kind, -math.inf) >= 2.0:
+        if log and now - self.last_warning.get(kind, -math.inf) >= 2.0:
             self.last_warning[kind] = now
             self.get_logger().warning(f'rejected {what} (total {self.rejected})')
 
@@ -268,39 +271,23 @@ class CoverageAgent(Node):
 
     def on_state(self, msg: StateFields | None) -> None:
         """A neighbour's state (decoded by :func:`decode_agent_state`; None: the bytes were
-        not an AgentState): keep the newest valid one per robot.
+        not an AgentState): keep the newest valid one per robot. The checks every receiver
+        makes are :func:`received_state_problem`; then this robot's own (its id, its clock),
+        the fault injection, and :meth:`accept`.
         """
         if msg is None:
             return self.reject('malformed agent state', 'malformed')
-        stamp = msg.stamp
-        if not all(math.isfinite(v) for v in msg[5:]) or not math.isfinite(stamp):
-            return self.reject(f'agent state of robot {msg.robot_id} with a non-finite value')
-        if msg.frame_id != self.config.frame_id:
-            return self.reject(f'agent state of robot {msg.robot_id} in frame '
-                               f'{msg.frame_id!r}')
-        if msg.name != robot_name(msg.robot_id):
-            return self.reject(f'agent state whose name {msg.name!r} does not match its id '
-                               f'{msg.robot_id}')
-        problem = state_problem(self.config.bounds, msg.x, msg.y, msg.theta, msg.v, msg.w,
-                                msg.radius)
+        problem = received_state_problem(msg, self.config.frame_id, self.config.bounds,
+                                         self.team_max)
         if problem:
-            return self.reject(f'agent state of robot {msg.robot_id}: {problem}', 'absurd')
-        if self.team_max is not None and msg.robot_id > self.team_max:
-            return self.reject(f'agent state of unknown robot {msg.robot_id} (the team is '
-                               f'0..{self.team_max})', 'unknown')
+            return self.reject(*problem)
         if msg.robot_id == self.robot_id:
-            echo = self.own_published.get(stamp) == (msg.x, msg.y)
-            earlier_life = self.first_odom_stamp is None or stamp < self.first_odom_stamp
-            if not echo and not earlier_life:
-                self.reject(f"a state from another robot claiming this robot's id "
-                            f'{self.robot_id} (duplicate robot id)', 'duplicate')
-            return None
-        if stamp > self.last_odom_stamp + 10.0 * self.config.staleness and \
-                self.last_odom_stamp > -math.inf:
+            return self.own_state(msg.stamp, msg.x, msg.y)
+        if self.from_future(msg.stamp, self.last_odom_stamp):
             return self.reject(f'agent state of robot {msg.robot_id} from the future '
-                               f'({stamp:.3f} s)')
+                               f'({msg.stamp:.3f} s)')
         state = RobotState(msg.robot_id, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius,
-                           stamp)
+                           msg.stamp)
         if self.drop_probability > 0.0 and self.rng.random() < self.drop_probability:
             self.dropped_states += 1
             return None
@@ -310,6 +297,24 @@ class CoverageAgent(Node):
         self.accept(state)
         return None
 
+    def own_state(self, stamp: float, x: float, y: float) -> None:
+        """A valid state with this robot's id: its own echo (whenever it arrives), or one
+        from before this process's first odometry (an earlier life of the robot), or else
+        another process claiming its id, which is reported. Never a neighbour.
+        """
+        echo = self.own_published.get(stamp) == (x, y)
+        earlier_life = self.first_odom_stamp is None or stamp < self.first_odom_stamp
+        if not echo and not earlier_life:
+            self.reject(f"a state from another robot claiming this robot's id "
+                        f'{self.robot_id} (duplicate robot id)', 'duplicate')
+
+    def from_future(self, stamp: float, newest_odometry: float) -> bool:
+        """True when a neighbour state stamped ``stamp`` lies further ahead of the newest
+        odometry (``newest_odometry`` [s]; -inf: none yet) than any clock skew explains.
+        """
+        return stamp > newest_odometry + 10.0 * self.config.staleness and \
+            newest_odometry > -math.inf
+
     def accept(self, state: RobotState) -> None:
         """Keep a valid neighbour state unless a newer one is known; step if it completes."""
         known = self.neighbours.get(state.robot_id)
@@ -317,14 +322,24 @@ class CoverageAgent(Node):
             return self.reject(f'agent state of robot {state.robot_id} older than the one '
                                f'known')
         self.neighbours[state.robot_id] = state
-        if self.awaiting is not None and self.pending is not None and \
-                tick_of(state.stamp, self.config.control_rate) >= self.pending[1]:
-            self.awaiting.discard(state.robot_id)
-        if state.robot_id in self.absent:
-            self.absent.discard(state.robot_id)
-            self.get_logger().info(f'robot {state.robot_id} is back')
-        self.try_step()
+        self.heard(state)
         return None
+
+    def heard(self, state: RobotState) -> None:
+        """A neighbour state was kept (here, or by the container that shares its table with
+        this agent): a robot given up on is back; the pending step runs once the last
+        awaited state of its tick is in. O(1): most states complete nothing.
+        """
+        robot_id = state.robot_id
+        if self.absent and robot_id in self.absent:
+            self.absent.discard(robot_id)
+            self.get_logger().info(f'robot {robot_id} is back')
+        awaiting = self.awaiting
+        if awaiting and robot_id in awaiting and self.pending is not None and \
+                tick_of(state.stamp, self.config.control_rate) >= self.pending[1]:
+            awaiting.discard(robot_id)
+            if not awaiting:
+                self.try_step()
 
     def on_delayed(self) -> None:
         """Release the delayed neighbour states that are due."""
@@ -438,7 +453,8 @@ class CoverageAgent(Node):
             self.state_pub.publish(self.state_after_step)
             self.state_after_step = None
         ages = [own.stamp - s.stamp for s in self.neighbours.values()
-                if own.stamp - s.stamp <= self.config.staleness]
+                if own.stamp - s.stamp <= self.config.staleness and
+                s.robot_id != self.robot_id]
         self.status_pub.publish(encode_coverage_status(
             stamp=own.stamp, frame_id=self.config.frame_id, robot_id=self.robot_id, tick=tick,
             polygon=result.cell.polygon, cell_mass=result.moments.mass,

@@ -10,6 +10,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from coverage_agents.ros_math import robot_name as robot_name  # re-exported for the nodes
 from coverage_agents.ros_math import split_seconds
 
 AGENT_STATES_TOPIC = '/coverage/agent_states'
@@ -59,11 +60,6 @@ NO_SIM_TIME = Parameter('use_sim_time', value=False)
 STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-
-def robot_name(robot_id: int) -> str:
-    """Namespace of a robot: robot_<id>."""
-    return f'robot_{robot_id}'
 
 
 def to_time(seconds: float) -> Time:

@@ -17,6 +17,11 @@ def split_seconds(seconds: float) -> tuple[int, int]:
     return ns // 1_000_000_000, ns % 1_000_000_000
 
 
+def robot_name(robot_id: int) -> str:
+    """Namespace (and AgentState name) of a robot: robot_<id>."""
+    return f'robot_{robot_id}'
+
+
 def tick_of(seconds: float, rate: float) -> int:
     """Control tick index of a stamp (stamps are k / rate)."""
     return int(round(seconds * rate))

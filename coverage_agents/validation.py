@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass
 
 from coverage_agents.geometry import ConvexDomain
+from coverage_agents.ros_math import robot_name
+from coverage_agents.wire import StateFields
 
 #: Headings are wrapped to (-pi, pi] by every publisher; a little slack for other conventions.
 MAX_ABS_HEADING = 4.0 * math.pi
@@ -53,6 +55,16 @@ def state_problem(bounds: StateBounds, x: float, y: float, theta: float, v: floa
     names the field and its value). ``radius`` None skips the radius (odometry has none).
     Never raises for any float input.
     """
+    # The usual case in one expression (every agent checks every state it uses): NaN fails
+    # every comparison and the bounds of x, y, theta and radius are finite; a v or w beyond
+    # finite bounds fails too. Anything else takes the path below, which names the problem.
+    if bounds.x_min <= x <= bounds.x_max and bounds.y_min <= y <= bounds.y_max and \
+            -MAX_ABS_HEADING <= theta <= MAX_ABS_HEADING and \
+            -bounds.max_speed <= v <= bounds.max_speed and \
+            -bounds.max_yaw_rate <= w <= bounds.max_yaw_rate and \
+            math.isfinite(v) and math.isfinite(w) and \
+            (radius is None or 0.0 <= radius <= bounds.max_radius):
+        return None
     named = (('x', x), ('y', y), ('theta', theta), ('v', v), ('w', w)) + \
         ((('radius', radius),) if radius is not None else ())
     for name, value in named:
@@ -69,4 +81,30 @@ def state_problem(bounds: StateBounds, x: float, y: float, theta: float, v: floa
         return f'yaw rate w = {w:.6g} rad/s beyond +-{bounds.max_yaw_rate:.3g}'
     if radius is not None and not 0.0 <= radius <= bounds.max_radius:
         return f'radius {radius:.6g} m not in [0, {bounds.max_radius:.3g}]'
+    return None
+
+
+def received_state_problem(msg: StateFields, frame_id: str, bounds: StateBounds,
+                           team_max: int | None) -> tuple[str, str] | None:
+    """None when a received AgentState is one a team mate can have sent, else (what is
+    wrong, the kind of fault) for the receiver's rejection log: a non-finite value, another
+    frame than ``frame_id``, a name that is not its id's, a state no robot can have
+    (:func:`state_problem`; kind ``absurd``), an id above ``team_max`` (None: any id; kind
+    ``unknown``). What depends on the receiver (its own id, its clock) is its own business.
+    Never raises.
+    """
+    robot_id = msg.robot_id
+    if not math.isfinite(msg.stamp) or not all(math.isfinite(v) for v in msg[5:]):
+        return f'agent state of robot {robot_id} with a non-finite value', 'input'
+    if msg.frame_id != frame_id:
+        return f'agent state of robot {robot_id} in frame {msg.frame_id!r}', 'input'
+    if msg.name != robot_name(robot_id):
+        return (f'agent state whose name {msg.name!r} does not match its id {robot_id}',
+                'input')
+    problem = state_problem(bounds, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius)
+    if problem:
+        return f'agent state of robot {robot_id}: {problem}', 'absurd'
+    if team_max is not None and robot_id > team_max:
+        return (f'agent state of unknown robot {robot_id} (the team is 0..{team_max})',
+                'unknown')
     return None

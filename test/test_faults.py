@@ -100,16 +100,23 @@ def test_a_killed_simulator_stops_the_run_and_the_bag_keeps_what_came_before(tmp
     assert np.all(np.isfinite(data.states))
 
 
-def start_agent_0(tmp_path, domain, *params):
-    """A lone agent process for robot 0 with extra ``name:=value`` parameters; its log."""
+def start_agent_0(tmp_path, domain, *params, container=False):
+    """A lone agent process for robot 0 with extra ``name:=value`` parameters; its log.
+    ``container``: robot 0's agent hosted by an agent_container (which checks the states
+    once for its agents and shares what it keeps).
+    """
     log = tmp_path / 'agent.log'
-    args = ['--ros-args', '-p', 'robot_id:=0', '-r', '__ns:=/robot_0',
-            '-p', 'neighbour_timeout:=0.0']
+    if container:
+        command = [str(executable('agent_container')), '--ros-args', '-p', 'robot_ids:=[0]']
+    else:
+        command = [str(executable('agent')), '--ros-args', '-p', 'robot_id:=0',
+                   '-r', '__ns:=/robot_0']
+    command += ['-p', 'neighbour_timeout:=0.0']
     for param in params:
-        args += ['-p', param]
+        command += ['-p', param]
     with open(log, 'wb') as sink:
-        agent = subprocess.Popen([str(executable('agent')), *args], stdout=sink,
-                                 stderr=subprocess.STDOUT, env=ros_env(domain))
+        agent = subprocess.Popen(command, stdout=sink, stderr=subprocess.STDOUT,
+                                 env=ros_env(domain))
     return agent, log
 
 
@@ -218,9 +225,11 @@ class Probe(GraphNode):
         self.state_pub.publish(msg)
 
 
-def test_bad_messages_to_an_agent_are_rejected_counted_and_never_reach_a_torque(tmp_path):
+@pytest.mark.parametrize('container', [False, True], ids=['agent', 'container'])
+def test_bad_messages_to_an_agent_are_rejected_counted_and_never_reach_a_torque(tmp_path,
+                                                                                container):
     domain = private_domain()
-    agent, log = start_agent_0(tmp_path, domain, 'expected_robots:=2')
+    agent, log = start_agent_0(tmp_path, domain, 'expected_robots:=2', container=container)
     try:
         assert wait_for_line(log, 'waiting for odometry')
         with Probe(domain) as probe:

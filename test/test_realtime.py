@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 
 import numpy as np
@@ -111,11 +112,13 @@ def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_p
     assert 'stopped: their latest command is older than 0.05 s' in log.read_text()
 
 
-def test_a_robots_own_echoes_are_no_duplicate_but_an_impostor_is(tmp_path):
+@pytest.mark.parametrize('per_process', [1, 2])
+def test_a_robots_own_echoes_are_no_duplicate_but_an_impostor_is(tmp_path, per_process):
     out = tmp_path / 'echo'
     domain = private_domain()
     proc = subprocess.Popen([str(executable('coverage')), 'run', S1, '--out', str(out), *RT,
-                             '--duration', '6'], env=ros_env(domain), stdout=subprocess.PIPE,
+                             '--duration', '6', '--robots-per-process', str(per_process)],
+                            env=ros_env(domain), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     driver = Driver(domain, answers=0)      # listens only; publishes the impostor's states
     sent = 0
@@ -136,11 +139,11 @@ def test_a_robots_own_echoes_are_no_duplicate_but_an_impostor_is(tmp_path):
             stop(proc)
     assert proc.returncode == 0, err
     assert sent == 20
-    logs = {i: (out / 'logs' / f'robot_{i}.log').read_text() for i in range(5)}
-    assert 'duplicate robot id' in logs[1]
-    # the others received their own states back, in real time often after a newer one
-    for i in (0, 2, 3, 4):
-        assert 'duplicate robot id' not in logs[i], logs[i]
+    text = ''.join(log.read_text() for log in (out / 'logs').iterdir())
+    # Only robot 1 reports a duplicate: the others received their own states back, in real
+    # time often after a newer one (in a container, through the table its agents share).
+    claimed = re.findall(r"claiming this robot's id (\d+) \(duplicate robot id\)", text)
+    assert set(claimed) == {'1'}, text
     assert math.isfinite(json.loads((out / 'summary.json').read_text())['mse_final'])
 
 
