@@ -359,30 +359,43 @@ def system_run(n: int, k: int, duration: float, domain: int, tmp: Path,
     return summary
 
 
-def table_system(out: Path, sizes: Sequence[int], container_k: int, duration: float,
-                 domain: int, ceiling: float, single_max: int = 50
+def receptions_per_tick(n: int, k: int) -> int:
+    """DDS receptions per lockstep tick of the system run with N robots, K per process:
+    every agent process gets N states (one reception per process, shared by its agents) and
+    each agent its odometry, the simulator N commands, the recorder everything (clock, sim
+    status, N odometry, N commands, N states, N statuses) and the visualizer N states and N
+    statuses.
+    """
+    return math.ceil(n / k) * n + n + n + (2 + 4 * n) + 2 * n
+
+
+def table_system(out: Path, sizes: Sequence[int], container_ks: Sequence[int],
+                 duration: float, domain: int, ceiling: float, single_max: int = 50
                  ) -> tuple[str, list[list[Any]]]:
-    """Real-time factor and costs of the ROS system, per N and mode."""
+    """Real-time factor and costs of the ROS system, per N and mode (one process per robot
+    up to ``single_max`` robots, and K per process for each K in ``container_ks``).
+    The column ``at_rtf1_of_ceiling`` is the share of this machine's transport ceiling
+    (table 4) that the run's receptions take at a real-time factor of 1: above 1, real time
+    is out of reach whatever the nodes compute.
+    """
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
-            for k in (1, container_k):
+            for k in (1, *container_ks):
                 if k > n or (k == 1 and n > single_max):
                     continue
                 s = system_run(n, k, duration, domain, Path(tmp))
                 ticks = s['ticks'] - 1
                 steady = max(1, s['steady_ticks'])
                 wall = s['simulation_wall_time_s']
-                # receptions per tick: every agent node gets N states and its odometry, the
-                # simulator N torques, the recorder everything (clock, sim status, N odom,
-                # N torques, N states, N statuses); container mode shares the state topic.
-                procs = math.ceil(n / k)
-                per_tick = procs * n + n + n + (2 + 4 * n)
+                per_tick = receptions_per_tick(n, k)
                 rec_s = per_tick * ticks / wall
+                at_rtf1 = per_tick * ticks / s['sim_time_s'] if s['sim_time_s'] else math.nan
                 p = s['processes']
                 rows.append([n, 'one per robot' if k == 1 else f'container K={k}',
                              s['real_time_factor'], 1e3 * wall / ticks, rec_s,
                              rec_s / ceiling if ceiling else math.nan,
+                             at_rtf1 / ceiling if ceiling else math.nan,
                              1e3 * p['agent']['cpu_s_steady'] / steady,
                              1e3 * p.get('simulator', {}).get('cpu_s_steady', math.nan) /
                              steady,
@@ -390,7 +403,8 @@ def table_system(out: Path, sizes: Sequence[int], container_k: int, duration: fl
                              p['agent']['peak_mb_max'],
                              p['agent']['peak_mb_mean'] * p['agent']['count'] / n])
     text = write_table(out, 'system', ['N', 'mode', 'real_time_factor', 'wall_ms_per_tick',
-                                       'receptions_per_s', 'of_ceiling', 'agents_cpu_ms_tick',
+                                       'receptions_per_s', 'of_ceiling',
+                                       'at_rtf1_of_ceiling', 'agents_cpu_ms_tick',
                                        'simulator_cpu_ms_tick', 'recorder_cpu_ms_tick',
                                        'peak_mb_per_process', 'mb_per_robot'], rows,
                        f'5. ROS system, lockstep, s1_gaussian, {duration} s sim (CPU per tick '
@@ -465,7 +479,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--out', required=True)
     ap.add_argument('--repeats', type=int, default=5)
     ap.add_argument('--sizes', default='5,20,50,100', help='N of table 5')
-    ap.add_argument('--container', type=int, default=10, help='K of container mode')
+    ap.add_argument('--container', default='10',
+                    help='K of container mode in table 5 (a list: 10,50)')
     ap.add_argument('--single-max', type=int, default=50,
                     help='largest N also run with one process per robot')
     ap.add_argument('--duration', type=float, default=2.0, help='sim seconds per system run')
@@ -529,7 +544,8 @@ def main(argv: list[str] | None = None) -> int:
                                if r['executor'] == 'events'), default=0.0)
         def system_table() -> str:
             text, rows = table_system(out, [int(x) for x in args.sizes.split(',')],
-                                      args.container, args.duration, domain, ceiling,
+                                      [int(x) for x in args.container.split(',')],
+                                      args.duration, domain, ceiling,
                                       args.single_max)
             if rows:
                 figure_rtf(rows, out / 'rtf_vs_n.png')
