@@ -268,17 +268,22 @@ def table_peer(out: Path, repeats: int, sizes: Sequence[int], check: int,
 # -- 4: transport ceiling --------------------------------------------------------------------
 TRANSPORT_PEER = r"""
 import resource, sys, time, rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.task import Future
 from coverage_msgs.msg import AgentState
 from coverage_agents.ros_common import STATES_QOS
+from coverage_agents.wire import decode_agent_state, encode_agent_state
 rate, seconds, executor_kind, start_at = float(sys.argv[1]), float(sys.argv[2]), sys.argv[3], \
     float(sys.argv[4])
 rclpy.init()
 node = rclpy.create_node('peer')
 count = [0]
+def on_state(data):   # as the agents receive states: raw bytes, decoded by coverage_agents.wire
+    decode_agent_state(data)
+    count[0] += 1
 pub = node.create_publisher(AgentState, '/bench/states', STATES_QOS)
-node.create_subscription(AgentState, '/bench/states', lambda m: count.__setitem__(0, count[0] + 1),
-                         STATES_QOS)
-msg = AgentState(robot_id=1, name='robot_1', x=1.0, y=1.0, radius=0.1)
+node.create_subscription(AgentState, '/bench/states', on_state, STATES_QOS, raw=True)
+msg = encode_agent_state(0.0, 'world', 1, 'robot_1', 0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.1)
 if executor_kind == 'events':
     from rclpy.experimental import EventsExecutor
     ex = EventsExecutor()
@@ -289,10 +294,11 @@ while time.time() < start_at:
     ex.spin_once(timeout_sec=0.05)
 c0 = count[0]
 u0 = resource.getrusage(resource.RUSAGE_SELF)
-t0 = time.monotonic()
-node.create_timer(1.0 / rate, lambda: pub.publish(msg))
-while time.monotonic() - t0 < seconds:
-    ex.spin_once(timeout_sec=0.01)
+done = Future()
+steady = Clock(clock_type=ClockType.STEADY_TIME)
+node.create_timer(1.0 / rate, lambda: pub.publish(msg), clock=steady)
+node.create_timer(seconds, lambda: done.done() or done.set_result(True), clock=steady)
+ex.spin_until_future_complete(done, timeout_sec=seconds + 30.0)   # as run_node spins
 u1 = resource.getrusage(resource.RUSAGE_SELF)
 print(count[0] - c0, (u1.ru_utime + u1.ru_stime) - (u0.ru_utime + u0.ru_stime), flush=True)
 """
@@ -335,7 +341,9 @@ def table_transport(out: Path, n: int, rates: Sequence[float], seconds: float,
                 ceiling = max(ceiling, rec)
     text = write_table(out, 'transport', ['executor', 'N', 'rate_hz', 'offered_per_s',
                                           'receptions_per_s', 'cpu_us_per_reception'], rows,
-                       f'4. Transport ceiling: {n} rclpy processes, one shared topic')
+                       f'4. Transport ceiling: {n} rclpy processes, one shared topic, '
+                       f'AgentState received raw and decoded as the agents do, spun as '
+                       f'run_node spins')
     return text, ceiling
 
 
