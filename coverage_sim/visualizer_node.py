@@ -30,7 +30,8 @@ from coverage_agents.ros_common import (
     run_node,
 )
 from coverage_agents.wire import decode_agent_state, decode_status_cell
-from coverage_sim.markers import MarkerCache, swarm_markers
+from coverage_sim.marker_wire import encode_marker_array
+from coverage_sim.markers import swarm_markers, world_markers
 from coverage_sim.swarm_view import SwarmView
 
 #: The agents' parameters the drawing needs (the same names and meanings as theirs).
@@ -69,7 +70,9 @@ class Visualizer(Node):
                               stale_after=stale, team_size=team)
         self.last_warning = -math.inf
         self.published = 0
-        self.cache: MarkerCache = {}
+        self.world = world_markers(self.config.domain, self.config.density, self.config.frame_id)
+        # Bytes (coverage_sim.marker_wire), not a MarkerArray: rclpy's conversion of hundreds
+        # of Marker objects and thousands of Points cost most of this node's time at N = 100.
         self.pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, RELIABLE)
         # Raw: decoded by coverage_agents.wire, a few us instead of rclpy's message objects
         # (40 messages per tick at N = 20, most of which are never drawn at 10 Hz).
@@ -117,11 +120,10 @@ class Visualizer(Node):
                                    f"{self.view.stale_after} s older than the swarm's); its "
                                    f'markers are deleted')
         cfg = self.config
-        self.pub.publish(swarm_markers(
-            robots, left, frame_id=cfg.frame_id, stamp=now, domain=cfg.domain,
-            density=cfg.density, avoidance=cfg.avoidance,
-            repulsion_radius=cfg.repulsion_radius, detection_radius=cfg.detection_radius,
-            cache=self.cache))
+        self.pub.publish(encode_marker_array(swarm_markers(
+            robots, left, frame_id=cfg.frame_id, stamp=now, world=self.world,
+            avoidance=cfg.avoidance, repulsion_radius=cfg.repulsion_radius,
+            detection_radius=cfg.detection_radius)))
         self.published += 1
 
     def destroy_node(self) -> None:

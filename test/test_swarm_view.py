@@ -6,13 +6,15 @@ import math
 
 import numpy as np
 import pytest
-from visualization_msgs.msg import Marker
+from rclpy.serialization import deserialize_message
+from visualization_msgs.msg import Marker, MarkerArray
 
 from coverage_agents.density import density_from_config
 from coverage_agents.geometry import ConvexDomain
 from coverage_agents.validation import StateBounds
 from coverage_sim.animation import frame_plan
-from coverage_sim.markers import ROBOT_IDS, swarm_markers
+from coverage_sim.marker_wire import encode_marker_array
+from coverage_sim.markers import ROBOT_IDS, swarm_markers, world_markers
 from coverage_sim.swarm_view import SwarmView, circle, ellipse, robot_colour
 
 DOMAIN = ConvexDomain.rectangle(2.0, 2.0)
@@ -20,6 +22,13 @@ DENSITY = density_from_config({'type': 'gaussian_mixture', 'components': [
     {'mean': [0.5, 0.5], 'sigma': 0.2},
     {'mean': [1.5, 1.5], 'covariance': [[0.09, 0.03], [0.03, 0.04]]}]})
 CELL = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
+WORLD = world_markers(DOMAIN, DENSITY, 'world')
+
+
+def drawn(robots, left, world=WORLD, **kw):
+    """The MarkerArray a subscriber receives: swarm_markers through their bytes."""
+    return deserialize_message(encode_marker_array(swarm_markers(robots, left, world=world, **kw)),
+                               MarkerArray)
 
 
 def view(**kw):
@@ -84,9 +93,8 @@ def test_markers_of_a_robot_have_fixed_ids_and_a_leaver_gets_deletes():
     good_state(v, 1)
     v.add_status(0, 'world', CELL, (0.5, 0.5), 1.0)
     robots, _ = v.frame()
-    array = swarm_markers(robots, [2], frame_id='world', stamp=1.0, domain=DOMAIN,
-                          density=DENSITY, avoidance=True, repulsion_radius=0.2,
-                          detection_radius=0.3)
+    array = drawn(robots, [2], frame_id='world', stamp=1.0, avoidance=True,
+                  repulsion_radius=0.2, detection_radius=0.3)
     by_ns = {}
     for m in array.markers:
         by_ns.setdefault((m.ns, m.action), set()).add(m.id)
@@ -101,9 +109,8 @@ def test_markers_of_a_robot_have_fixed_ids_and_a_leaver_gets_deletes():
         at = rings[mid].pose.position
         pts = np.array([(p.x + at.x, p.y + at.y) for p in rings[mid].points])
         assert np.allclose(np.hypot(*(pts - centre).T), r)
-    off = swarm_markers(robots, [], frame_id='world', stamp=1.0, domain=DOMAIN,
-                        density=DENSITY, avoidance=False, repulsion_radius=0.2,
-                        detection_radius=0.3)
+    off = drawn(robots, [], frame_id='world', stamp=1.0, avoidance=False,
+                repulsion_radius=0.2, detection_radius=0.3)
     assert not {(m.ns, m.id) for m in off.markers} & {('robot_0', 5), ('robot_0', 6)}
 
 
@@ -144,8 +151,7 @@ def test_without_ffmpeg_auto_is_a_gif_and_mp4_is_refused_with_the_reason(monkeyp
         video_format('avi')
 
 
-def test_reused_marker_objects_give_the_arrays_fresh_ones_give():
-    cache = {}
+def test_the_world_drawn_once_gives_the_arrays_a_fresh_drawing_gives():
     v = view()
     for t in (1.0, 1.1, 1.2, 2.0):
         good_state(v, 0, t=t, x=0.4 + t / 10)
@@ -153,9 +159,9 @@ def test_reused_marker_objects_give_the_arrays_fresh_ones_give():
             good_state(v, 1, t=t)
         v.add_status(0, 'world', CELL, (0.5, t / 4), t)
         robots, left = v.frame()
-        kwargs = dict(frame_id='world', stamp=t, domain=DOMAIN, density=DENSITY,
-                      avoidance=True, repulsion_radius=0.2, detection_radius=0.3)
-        fresh = swarm_markers(robots, left, **kwargs)
-        reused = swarm_markers(robots, left, cache=cache, **kwargs)
+        kwargs = dict(frame_id='world', stamp=t, avoidance=True, repulsion_radius=0.2,
+                      detection_radius=0.3)
+        fresh = drawn(robots, left, world=world_markers(DOMAIN, DENSITY, 'world', t), **kwargs)
+        reused = drawn(robots, left, **kwargs)
         assert reused == fresh, t
     assert left == [1]                                 # the last array deleted robot 1
