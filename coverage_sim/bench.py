@@ -298,7 +298,9 @@ done = Future()
 steady = Clock(clock_type=ClockType.STEADY_TIME)
 node.create_timer(1.0 / rate, lambda: pub.publish(msg), clock=steady)
 node.create_timer(seconds, lambda: done.done() or done.set_result(True), clock=steady)
-ex.spin_until_future_complete(done, timeout_sec=seconds + 30.0)   # as run_node spins
+give_up = time.monotonic() + seconds + 30.0
+while not done.done() and time.monotonic() < give_up:   # as run_node spins
+    ex.spin_until_future_complete(done, timeout_sec=0.5)
 u1 = resource.getrusage(resource.RUSAGE_SELF)
 print(count[0] - c0, (u1.ru_utime + u1.ru_stime) - (u0.ru_utime + u0.ru_stime), flush=True)
 """
