@@ -19,7 +19,7 @@ from coverage_msgs.msg import AgentState
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from coverage_agents.agent_core import RobotState
+from coverage_agents.agent_core import RobotState, step_together
 from coverage_agents.agent_node import CoverageAgent
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
@@ -31,6 +31,7 @@ from coverage_agents.ros_common import (
     robot_name,
     run_node,
 )
+from coverage_agents.ros_math import tick_of
 from coverage_agents.validation import received_state_problem
 from coverage_agents.wire import decode_agent_state, decode_clock
 
@@ -58,9 +59,12 @@ class AgentContainer(Node):
         self.shared = len(alike) == 1 and \
             all(a.drop_probability == 0.0 and a.delay == 0.0 for a in self.agents)
         self.neighbours: dict[int, RobotState] = {}
+        self.neighbour_ticks: dict[int, int] = {}
         if self.shared:
             for agent in self.agents:
                 agent.neighbours = self.neighbours
+                agent.neighbour_ticks = self.neighbour_ticks
+        self.rate = first.config.control_rate
         self.frame_id, self.bounds = first.config.frame_id, first.config.bounds
         self.team_max = first.team_max
         self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS,
@@ -102,11 +106,24 @@ class AgentContainer(Node):
                                'input', but=robot_id)
         state = RobotState(robot_id, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius,
                            msg.stamp)
+        tick = tick_of(msg.stamp, self.rate)
         self.neighbours[robot_id] = state
-        for agent in self.agents:
-            if agent is not owner:
-                agent.heard(state)
+        self.neighbour_ticks[robot_id] = tick
+        due = [agent for agent in self.agents
+               if agent is not owner and agent.heard(robot_id, tick)]
+        if due:
+            self.step_together(due)
         return None
+
+    def step_together(self, agents: list[CoverageAgent]) -> None:
+        """The due steps of ``agents`` (the last awaited state of their tick just came), in
+        one :func:`step_together`: their cells integrated in one pass, each result bit for
+        bit the agent's alone.
+        """
+        taken = [(agent, job) for agent in agents if (job := agent.take_step()) is not None]
+        results = step_together([job for _, (job, _, _) in taken])
+        for (agent, (job, tick, interval)), result in zip(taken, results, strict=True):
+            agent.finish_step(job[1], tick, interval, result)
 
     def on_clock(self, data: bytes) -> None:
         """The simulator's clock, decoded once, to every hosted agent."""

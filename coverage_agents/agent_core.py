@@ -23,7 +23,7 @@ from coverage_agents.control import (
     velocity_reference,
 )
 from coverage_agents.geometry import Cell, Point, voronoi_cell
-from coverage_agents.integration import CellMoments, cell_moments
+from coverage_agents.integration import CellMoments, cell_moments, cells_moments
 from coverage_agents.validation import state_problem
 
 #: A step longer than this many control periods after the previous one does not
@@ -142,25 +142,26 @@ class AgentCore:
         Never raises on finite input: an own state no robot can have, or a computation that
         fails, gives a braking step (:meth:`brake`) that says why.
         """
-        start = time.perf_counter()
-        problem = state_problem(self.config.bounds, own.x, own.y, own.theta, own.v, own.w)
-        if problem:
-            return self.brake(own, f'own state: {problem}', start)
-        try:
-            return self._step(own, others, own.stamp if now is None else now, dt, start)
-        except (ArithmeticError, ValueError) as exc:
-            return self.brake(own, f'control step failed: {exc!r}', start)
+        return step_together([(self, own, others, now, dt)])[0]
 
-    def _step(self, own: RobotState, others: Sequence[RobotState], now: float,
-              dt: float | None, start: float) -> StepResult:
+    def _cell(self, own: RobotState, others: Sequence[RobotState],
+              now: float) -> tuple[list[RobotState], Cell]:
+        """The first part of a step: the neighbours it uses and its Voronoi cell."""
         cfg = self.config
         neighbours = self.visible(own, others, now)
         cell = voronoi_cell((own.x, own.y), [(s.x, s.y) for s in neighbours], cfg.domain,
                             robot_id=own.robot_id,
                             neighbour_ids=[s.robot_id for s in neighbours],
                             known_range=cfg.comm_range)
-        moments = cell_moments(cell.polygon, cell.generator, cfg.density,
-                               cfg.integration_method, cfg.grid_resolution)
+        return neighbours, cell
+
+    def _finish(self, own: RobotState, neighbours: list[RobotState], cell: Cell,
+                moments: CellMoments, dt: float | None, spent: float) -> StepResult:
+        """The rest of a step, from the cell's integrals (``spent`` [s]: the step's compute
+        time before this part).
+        """
+        start = time.perf_counter() - spent
+        cfg = self.config
         if moments.centroid is not None:
             target = moments.centroid
         else:
@@ -274,3 +275,74 @@ class AgentCore:
             command=KinematicCommand(v=0.0, w=0.0, rho=0.0, e_theta=0.0, theta_d=0.0),
             neighbour_count=0, repulsing=0, compute_time=time.perf_counter() - start,
             braking=reason)
+
+
+#: One robot's step, as :func:`step_together` takes it: (its core, its own state, the
+#: neighbour states it has, the time of the step or None, the measured interval or None).
+StepJob = tuple[AgentCore, RobotState, Sequence[RobotState], float | None, float | None]
+
+
+def step_together(jobs: Sequence[StepJob]) -> list[StepResult]:
+    """The steps of several robots at one time (a container's agents at a tick), each bit for
+    bit what :meth:`AgentCore.step` gives it alone: the exact integrals of all their cells in
+    one vectorized pass (:func:`cells_moments` with ``alone``), which saves the per-call cost
+    of the integration (most of a step at 100 robots), the rest robot by robot.
+
+    Never raises on finite input: a robot whose state or computation fails gets a braking
+    step (:meth:`AgentCore.brake`) that says why; the others are not affected.
+    """
+    results: list[StepResult | None] = [None] * len(jobs)
+    started: list[tuple[int, list[RobotState], Cell, float]] = []
+    for i, (core, own, others, now, _) in enumerate(jobs):
+        start = time.perf_counter()
+        problem = state_problem(core.config.bounds, own.x, own.y, own.theta, own.v, own.w)
+        if problem:
+            results[i] = core.brake(own, f'own state: {problem}', start)
+            continue
+        try:
+            neighbours, cell = core._cell(own, others, own.stamp if now is None else now)
+        except (ArithmeticError, ValueError) as exc:
+            results[i] = core.brake(own, f'control step failed: {exc!r}', start)
+            continue
+        started.append((i, neighbours, cell, time.perf_counter() - start))
+    start = time.perf_counter()
+    moments = _moments_together([(jobs[i][0].config, cell) for i, _, cell, _ in started])
+    share = (time.perf_counter() - start) / max(1, len(started))
+    for (i, neighbours, cell, spent), got in zip(started, moments, strict=True):
+        core, own, _, _, dt = jobs[i]
+        try:
+            if isinstance(got, Exception):
+                raise got
+            results[i] = core._finish(own, neighbours, cell, got, dt, spent + share)
+        except (ArithmeticError, ValueError) as exc:
+            results[i] = core.brake(own, f'control step failed: {exc!r}',
+                                    time.perf_counter() - spent - share)
+    return [r for r in results if r is not None]
+
+
+def _moments_together(cells: Sequence[tuple[AgentConfig, Cell]]
+                      ) -> list[CellMoments | ArithmeticError | ValueError]:
+    """The integrals of each (config, cell): the exact ones of one density in one pass, each
+    as the cell alone gives them; any other, or a pass that fails, cell by cell (a failure
+    is returned in the cell's place).
+    """
+    out: list[CellMoments | ArithmeticError | ValueError | None] = [None] * len(cells)
+    exact = [k for k, (cfg, _) in enumerate(cells) if cfg.integration_method == 'exact']
+    if len(exact) > 1 and all(cells[k][0].density == cells[exact[0]][0].density
+                              for k in exact):
+        try:
+            batch = cells_moments([cells[k][1].polygon for k in exact],
+                                  [cells[k][1].generator for k in exact],
+                                  cells[exact[0]][0].density, alone=True)
+            for k, m in zip(exact, batch, strict=True):
+                out[k] = m
+        except (ArithmeticError, ValueError):
+            pass   # each cell on its own below: the failure is that cell's
+    for k, (cfg, cell) in enumerate(cells):
+        if out[k] is None:
+            try:
+                out[k] = cell_moments(cell.polygon, cell.generator, cfg.density,
+                                      cfg.integration_method, cfg.grid_resolution)
+            except (ArithmeticError, ValueError) as exc:
+                out[k] = exc
+    return [m for m in out if m is not None]

@@ -27,7 +27,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from coverage_agents.agent_core import AgentCore, RobotState, StepResult
+from coverage_agents.agent_core import AgentCore, RobotState, StepJob, StepResult
 from coverage_agents.config import (
     AGENT_PARAMETERS,
     COMMAND_TOPICS,
@@ -129,6 +129,7 @@ class CoverageAgent(Node):
         self.delayed: collections.deque[tuple[float, RobotState]] = collections.deque()
         self.dropped_states = 0
         self.neighbours: dict[int, RobotState] = {}
+        self.neighbour_ticks: dict[int, int] = {}   # the control tick of each of those states
         self.absent: set[int] = set()
         self.pending: tuple[RobotState, int, float, float] | None = None
         self.state_after_step: bytes | None = None   # serialized (coverage_agents.wire)
@@ -321,25 +322,29 @@ class CoverageAgent(Node):
         if known is not None and state.stamp < known.stamp:
             return self.reject(f'agent state of robot {state.robot_id} older than the one '
                                f'known')
+        tick = tick_of(state.stamp, self.config.control_rate)
         self.neighbours[state.robot_id] = state
-        self.heard(state)
+        self.neighbour_ticks[state.robot_id] = tick
+        if self.heard(state.robot_id, tick):
+            self.try_step()
         return None
 
-    def heard(self, state: RobotState) -> None:
-        """A neighbour state was kept (here, or by the container that shares its table with
-        this agent): a robot given up on is back; the pending step runs once the last
-        awaited state of its tick is in. O(1): most states complete nothing.
+    def heard(self, robot_id: int, tick: int) -> bool:
+        """A state of robot ``robot_id`` at control tick ``tick`` was kept (here, or by the
+        container that shares its table with this agent): a robot given up on is back.
+        True when it was the last awaited state of
+        the pending step's tick: the step is due (:meth:`try_step`, or the container steps
+        its due agents together). O(1): most states complete nothing.
         """
-        robot_id = state.robot_id
         if self.absent and robot_id in self.absent:
             self.absent.discard(robot_id)
             self.get_logger().info(f'robot {robot_id} is back')
         awaiting = self.awaiting
         if awaiting and robot_id in awaiting and self.pending is not None and \
-                tick_of(state.stamp, self.config.control_rate) >= self.pending[1]:
+                tick >= self.pending[1]:
             awaiting.discard(robot_id)
-            if not awaiting:
-                self.try_step()
+            return not awaiting
+        return False
 
     def on_delayed(self) -> None:
         """Release the delayed neighbour states that are due."""
@@ -379,24 +384,35 @@ class CoverageAgent(Node):
 
     # -- step -------------------------------------------------------------------------------
     def try_step(self, deadline_passed: bool = False) -> None:
-        """Step once every expected neighbour's state of this tick is in, or at the deadline.
+        """Step once every expected neighbour's state of this tick is in, or at the deadline."""
+        job = self.take_step(deadline_passed)
+        if job is not None:
+            (core, own, others, now, dt), tick, interval = job
+            self.finish_step(own, tick, interval, core.step(own, others, now, dt))
+
+    def take_step(self, deadline_passed: bool = False
+                  ) -> tuple[StepJob, int, float] | None:
+        """The pending step, taken, when it is due: every expected neighbour's state of its
+        tick is in, or its wait is over; with its tick and measured interval. None while it
+        waits (or when it was answered with a braking command: a real-time robot that has
+        not yet heard its team).
 
         The robots still awaited for the pending tick are kept in a set computed once per
         tick, so each arriving state costs O(1), not a scan of the team.
         """
         if self.pending is None:
-            return
+            return None
         own, tick, deadline, interval = self.pending
         if self.awaiting is None:
             waiting = (self.expected | set(self.neighbours)) - self.absent - {self.robot_id}
-            self.awaiting = {j for j in waiting if j not in self.neighbours or
-                             tick_of(self.neighbours[j].stamp, self.config.control_rate) < tick}
+            ticks = self.neighbour_ticks
+            self.awaiting = {j for j in waiting if ticks.get(j, -1) < tick}
         missing = self.awaiting
         if missing and not deadline_passed and time.monotonic() < deadline:
             if not self.deadline_armed:
                 self.deadline_timer.reset()   # fires neighbour_timeout from now
                 self.deadline_armed = True
-            return
+            return None
         if self.deadline_armed:
             self.deadline_timer.cancel()
             self.deadline_armed = False
@@ -416,15 +432,20 @@ class CoverageAgent(Node):
             if unheard and self.neighbour_timeout == 0.0:
                 if time.monotonic() - self.first_odom_wall < self.first_tick_timeout:
                     reason = f'waiting for the first states of robot(s) {sorted(unheard)}'
-                    return self.publish(own, tick, self.core.brake(own, reason), interval)
+                    self.publish(own, tick, self.core.brake(own, reason), interval)
+                    return None
                 self.absent.update(unheard)
                 self.get_logger().warning(f'no state from robot(s) {sorted(unheard)} within '
                                           f'{self.first_tick_timeout} s of the first '
                                           f'odometry; covering without them until they are '
                                           f'heard')
             self.team_heard = True
-        result = self.core.step(own, list(self.neighbours.values()), own.stamp,
-                                dt=interval if math.isfinite(interval) else None)
+        return ((self.core, own, list(self.neighbours.values()), own.stamp,
+                 interval if math.isfinite(interval) else None), tick, interval)
+
+    def finish_step(self, own: RobotState, tick: int, interval: float,
+                    result: StepResult) -> None:
+        """Say why a step brakes (throttled), and publish it."""
         if result.braking:
             self.get_logger().warning(f'tick {tick}: braking: {result.braking}',
                                       throttle_duration_sec=2.0)

@@ -42,29 +42,42 @@ _LIBM_ERF = np.frompyfunc(math.erf, 1, 1)
 _LIBM_ERFC = np.frompyfunc(math.erfc, 1, 1)
 
 
-def _special(libm: Any, name: str, x: NDArray[np.float64],
-             out: NDArray[np.float64] | None) -> NDArray[np.float64]:
-    if x.size > _LIBM_MAX:
-        import scipy.special
-        result: NDArray[np.float64] = getattr(scipy.special, name)(x, out=out)
+def _special(libm: Any, name: str, x: NDArray[np.float64], out: NDArray[np.float64] | None,
+             scipy_rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
+    """``name`` elementwise: from scipy when ``x`` is larger than _LIBM_MAX, else from libm;
+    with ``scipy_rows`` (a mask of the rows of ``x``) from scipy on those rows only.
+    """
+    result = np.empty_like(x) if out is None else out
+    if x.size == 0:
         return result
-    values: NDArray[np.float64] = np.asarray(libm(x), dtype=np.float64)
-    if out is None:
-        return values
-    out[...] = values
-    return out
+    if scipy_rows is None:
+        scipy_rows = np.full(len(x), x.size > _LIBM_MAX)
+    if scipy_rows.all():
+        import scipy.special
+        getattr(scipy.special, name)(x, out=result)
+        return result
+    if scipy_rows.any():
+        import scipy.special
+        result[scipy_rows] = getattr(scipy.special, name)(x[scipy_rows])
+        small = ~scipy_rows
+        result[small] = np.asarray(libm(x[small]), dtype=np.float64)
+        return result
+    result[...] = np.asarray(libm(x), dtype=np.float64)
+    return result
 
 
-def erf(x: NDArray[np.float64], out: NDArray[np.float64] | None = None
-        ) -> NDArray[np.float64]:
-    """The error function, elementwise (into ``out`` when given), to libm's accuracy."""
-    return _special(_LIBM_ERF, 'erf', x, out)
+def erf(x: NDArray[np.float64], out: NDArray[np.float64] | None = None,
+        scipy_rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
+    """The error function, elementwise (into ``out`` when given), to libm's accuracy
+    (``scipy_rows``: see :func:`_special`).
+    """
+    return _special(_LIBM_ERF, 'erf', x, out, scipy_rows)
 
 
-def erfc(x: NDArray[np.float64], out: NDArray[np.float64] | None = None
-         ) -> NDArray[np.float64]:
+def erfc(x: NDArray[np.float64], out: NDArray[np.float64] | None = None,
+         scipy_rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
     """The complementary error function, elementwise (into ``out`` when given)."""
-    return _special(_LIBM_ERFC, 'erfc', x, out)
+    return _special(_LIBM_ERFC, 'erfc', x, out, scipy_rows)
 
 
 METHODS = ('exact', 'grid')
@@ -119,16 +132,19 @@ def cell_moments(polygon: Polygon, generator: Point, density: Density,
 
 
 def cells_moments(polygons: Sequence[Polygon], generators: Sequence[Point],
-                  density: Density) -> list[CellMoments]:
+                  density: Density, alone: bool = False) -> list[CellMoments]:
     """Exact moments of many cells in one vectorized pass, cell k about ``generators[k]``.
 
     The same numbers as :func:`cell_moments` with ``method='exact'`` cell by cell (to rounding),
-    for far less Python overhead per cell.
+    for far less Python overhead per cell. ``alone``: bit for bit the numbers of each cell
+    computed alone (error functions are then taken from where that cell alone would take
+    them: libm for most cells, at a cost per element; the agents of a container step
+    together and must match a lone agent).
     """
     if len(polygons) != len(generators):
         raise ValueError(f'{len(polygons)} polygons but {len(generators)} generators')
     gens = np.asarray(generators, dtype=float).reshape(len(generators), 2)
-    raw = _exact_many(list(polygons), gens, density)
+    raw = _exact_many(list(polygons), gens, density, alone)
     return [_moments(m, mx, my, cost, (float(g[0]), float(g[1])))
             for (m, mx, my, cost), g in zip(raw.tolist(), gens, strict=True)]
 
@@ -163,8 +179,10 @@ class _Cells:
 
 
 def _exact_many(polygons: list[Polygon], gens: NDArray[np.float64],
-                density: Density) -> NDArray[np.float64]:
-    """(n, 4): mass, first moment (x, y) about the generator and the cost term of each cell."""
+                density: Density, alone: bool = False) -> NDArray[np.float64]:
+    """(n, 4): mass, first moment (x, y) about the generator and the cost term of each cell
+    (``alone``: see :func:`cells_moments`).
+    """
     live = [k for k, p in enumerate(polygons) if len(p) >= 3]
     if not live:
         return np.zeros((len(polygons), 4))
@@ -175,7 +193,7 @@ def _exact_many(polygons: list[Polygon], gens: NDArray[np.float64],
     if density.constant > 0.0:
         res += density.constant * _polygon_moments(cells)
     if density.components:
-        res += _gaussian_moments(cells, density.arrays, res)
+        res += _gaussian_moments(cells, density.arrays, res, alone)
     if everyone:
         return res
     out = np.zeros((len(polygons), 4))
@@ -219,7 +237,7 @@ def component_bounds(polygon: Polygon, density: Density) -> NDArray[np.float64]:
 
 
 def _bounds(cells: _Cells, mix: MixtureArrays, u: NDArray[np.float64],
-            w: NDArray[np.float64]) -> NDArray[np.float64]:
+            w: NDArray[np.float64], alone: bool = False) -> NDArray[np.float64]:
     """(cells, K): an upper bound of each component's mass in each cell.
 
     In whitened coordinates z = (u, w) the component is a standard normal, and the convex
@@ -235,12 +253,13 @@ def _bounds(cells: _Cells, mix: MixtureArrays, u: NDArray[np.float64],
     # so the origin lies at signed distance -(n . a) outside that edge's half-plane.
     dist = (eu * w - ew * u) / np.where(length > 0.0, length, 1.0)
     far = np.maximum.reduceat(np.where(length > 0.0, dist, -np.inf), cells.start, axis=0)
-    bound: NDArray[np.float64] = mix.total * (0.5 * erfc(far * _INV_SQRT2))
+    rows = np.full(len(far), far.shape[1] > _LIBM_MAX) if alone else None   # as one cell
+    bound: NDArray[np.float64] = mix.total * (0.5 * erfc(far * _INV_SQRT2, scipy_rows=rows))
     return bound
 
 
-def _gaussian_moments(cells: _Cells, mix: MixtureArrays,
-                      partial: NDArray[np.float64]) -> NDArray[np.float64]:
+def _gaussian_moments(cells: _Cells, mix: MixtureArrays, partial: NDArray[np.float64],
+                      alone: bool = False) -> NDArray[np.float64]:
     """Moments of the Gaussian part; ``partial`` holds what the constant part contributes.
 
     With at least ``_SKIP_MIN_COMPONENTS`` components, a component is left out of a cell
@@ -257,10 +276,10 @@ def _gaussian_moments(cells: _Cells, mix: MixtureArrays,
     nodes = _Nodes(cells, _PIECE_SIGMAS * mix.min_sigma)
     if len(mix.total) < _SKIP_MIN_COMPONENTS:
         keep = np.ones(umin.shape, dtype=bool)
-        return nodes.integrate(mix, np.nonzero(keep), umin, umax)
-    bound = _bounds(cells, mix, u, w)
+        return nodes.integrate(mix, np.nonzero(keep), umin, umax, alone)
+    bound = _bounds(cells, mix, u, w, alone)
     keep = bound >= _FIRST_CUT * bound.max(axis=1, keepdims=True)
-    res = nodes.integrate(mix, np.nonzero(keep), umin, umax)
+    res = nodes.integrate(mix, np.nonzero(keep), umin, umax, alone)
     total = res + partial
     r2 = np.maximum(np.maximum.reduceat((cells.xy * cells.xy).sum(axis=1), cells.start),
                     _TINY)
@@ -276,7 +295,7 @@ def _gaussian_moments(cells: _Cells, mix: MixtureArrays,
         np.put_along_axis(add, order, ~fits, axis=1)
         add &= ~keep[bad]
         rows, comps = np.nonzero(add)
-        res += nodes.integrate(mix, (bad[rows], comps), umin, umax)
+        res += nodes.integrate(mix, (bad[rows], comps), umin, umax, alone)
     return res
 
 
@@ -304,8 +323,11 @@ class _Nodes:
         self.first = np.cumsum(self.per_cell) - self.per_cell   # first piece of each cell
 
     def integrate(self, mix: MixtureArrays, pairs: tuple[NDArray[np.intp], ...],
-                  umin: NDArray[np.float64], umax: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Moments contributed to each cell by the (cell, component) ``pairs``."""
+                  umin: NDArray[np.float64], umax: NDArray[np.float64],
+                  alone: bool = False) -> NDArray[np.float64]:
+        """Moments contributed to each cell by the (cell, component) ``pairs`` (``alone``:
+        the error functions of each cell's rows from where that cell alone would take them).
+        """
         ncell = len(self.per_cell)
         cell, comp = pairs
         if len(cell) == 0:
@@ -333,11 +355,21 @@ class _Nodes:
         coef = np.exp(par[:, 5:6] * dy * dy)
         coef *= par[:, 6:7] * self.wy[piece]         # with the weights of the dy integral
         lo, mid = np.searchsorted(mode[row_pair], [0, 1])
+        big: NDArray[np.bool_] | None = None
+        if alone:
+            # A cell alone takes each of the three groups below from scipy when its rows of
+            # that group hold more than _LIBM_MAX values.
+            group = cell * 3 + mode + 1
+            size = np.bincount(group, weights=counts) * z.shape[1]
+            big = (size[group] > _LIBM_MAX)[row_pair]
         prim = np.empty_like(z)
         np.negative(z[:lo], out=prim[:lo])
-        erfc(prim[:lo], out=prim[:lo])               # from -inf: erfc(-u / sqrt 2)
-        erf(z[lo:mid], out=prim[lo:mid])             # from the mean
-        erfc(z[mid:], out=prim[mid:])                # from +inf: -erfc(u / sqrt 2)
+        erfc(prim[:lo], out=prim[:lo],               # from -inf: erfc(-u / sqrt 2)
+             scipy_rows=None if big is None else big[:lo])
+        erf(z[lo:mid], out=prim[lo:mid],             # from the mean
+            scipy_rows=None if big is None else big[lo:mid])
+        erfc(z[mid:], out=prim[mid:],                # from +inf: -erfc(u / sqrt 2)
+             scipy_rows=None if big is None else big[mid:])
         np.negative(prim[mid:], out=prim[mid:])
         f0 = coef * prim
         f0 *= _SQRT_HALF_PI

@@ -1,6 +1,7 @@
 """Masses, centroids and H of cells: the exact method meets 1e-9 against adaptive quadrature,
 the grid method agrees within its resolution, and (12) matches a finite difference of H."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -165,6 +166,26 @@ def test_the_batch_gives_what_one_cell_at_a_time_gives():
     assert batch[-1].mass == 0.0 and batch[-1].centroid is None
 
 
+@pytest.mark.parametrize('seed, k, full, offset, n', [
+    (1, 1, False, 0.0, 30), (2, 2, False, 0.0, 30), (3, 5, True, 0.1, 20),
+    (4, 20, True, 0.0, 15),   # >= 4 components: the skip bound and its fallback
+    (5, 3, False, 0.0, 3),    # three big cells: alone, some take scipy
+])
+def test_the_batch_alone_is_bit_for_bit_each_cell_alone(seed, k, full, offset, n):
+    """What a container's agents stepping together rely on (cells_moments alone=True)."""
+    density = random_mixture(seed, k, full, offset)
+    if n == 3:   # narrow components: many edge pieces, a cell's rows exceed _LIBM_MAX
+        comps = [dataclasses.replace(c, covariance=((4e-5, 0.0), (0.0, 4e-5)))
+                 for c in density.components]
+        density = Density(constant=0.0, components=tuple(comps))
+    pts, cells = random_cells(seed, n=n)
+    polys = [c.polygon for c in cells] + [()]
+    gens = [c.generator for c in cells] + [(1.0, 1.0)]
+    batch = cells_moments(polys, gens, density, alone=True)
+    for poly, gen, got in zip(polys, gens, batch, strict=True):
+        assert got == cell_moments(poly, gen, density)
+
+
 def test_bound_holds_for_every_component_and_is_tight_far_away():
     rng = np.random.default_rng(21)
     tight = 0
@@ -189,9 +210,9 @@ def test_skipping_stays_within_its_tolerance_and_the_fallback_recovers(monkeypat
     calls = []
     integrate = integration._Nodes.integrate
 
-    def counting(self, mix, pairs, umin, umax):
+    def counting(self, mix, pairs, umin, umax, alone=False):
         calls.append(len(pairs[0]))
-        return integrate(self, mix, pairs, umin, umax)
+        return integrate(self, mix, pairs, umin, umax, alone)
     monkeypatch.setattr(integration._Nodes, 'integrate', counting)
     skipped = cells_moments(polys, gens, density)
     skip_pairs = sum(calls)
