@@ -1,0 +1,61 @@
+"""A container's agents step together (agent_core.step_together): each exactly as alone."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from coverage_agents.agent_core import AgentCore, RobotState, step_together
+from coverage_agents.config import agent_config
+
+BIMODAL = {'density_weights': [1.0, 1.0], 'density_means': [1 / 3, 1 / 3, 5 / 3, 5 / 3],
+           'density_sigmas': [0.18, 0.18], 'radius': 0.08}
+
+
+def team(seed, n):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0.1, 1.9, (n, 2))
+    return [RobotState(i, float(x), float(y), float(rng.uniform(-3, 3)),
+                       float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-1, 1)), 0.08, 1.0)
+            for i, (x, y) in enumerate(pts)]
+
+
+def same(a, b):
+    """Two step results alike in everything but the wall-clock compute time."""
+    return dataclasses.replace(a, compute_time=0.0) == dataclasses.replace(b, compute_time=0.0)
+
+
+@pytest.mark.parametrize('extra', [{}, {'avoidance': 'potential'}, {'avoidance': 'barrier'},
+                                   {'command_interface': 'velocity'},
+                                   {'integration_method': 'grid'}])
+def test_steps_together_are_bit_for_bit_the_steps_alone(extra):
+    states = team(3, 12)
+    config = agent_config({**BIMODAL, **extra})
+    alone = [AgentCore(config) for _ in states]
+    together = [AgentCore(config) for _ in states]
+    for tick in range(3):   # the cores' memory (finite differences) too
+        now = 1.0 + 0.05 * tick
+        states = [dataclasses.replace(s, stamp=now) for s in states]
+        one = [core.step(s, states, now, 0.05) for core, s in zip(alone, states)]
+        many = step_together([(core, s, states, now, 0.05)
+                              for core, s in zip(together, states)])
+        assert len(many) == len(one)
+        assert all(same(a, b) for a, b in zip(one, many))
+        assert any(r.moments.mass > 0 for r in many)
+
+
+def test_a_robot_that_cannot_step_brakes_alone_and_the_others_cover():
+    states = team(4, 6)
+    config = agent_config(BIMODAL)
+    absurd = dataclasses.replace(states[2], x=1e308)
+    jobs = [(AgentCore(config), absurd if i == 2 else s, states, 1.0, 0.05)
+            for i, s in enumerate(states)]
+    results = step_together(jobs)
+    assert 'own state' in results[2].braking
+    assert results[2].command.v == 0.0 and results[2].command.w == 0.0
+    for i, r in enumerate(results):
+        if i != 2:
+            assert r.braking == ''
+            assert same(r, AgentCore(config).step(states[i], states, 1.0, 0.05))
