@@ -241,10 +241,30 @@ def _odometry(r: _Reader) -> OdometryFields:
     return OdometryFields(stamp, frame_id, x, y, qx, qy, qz, qw, float(lin[0]), float(ang[2]))
 
 
+def _odometry_little_endian(data: bytes) -> OdometryFields:
+    """An Odometry in little-endian CDR, with precompiled layouts (as the AgentState)."""
+    sec, nanosec, n = _STAMP_LEN.unpack_from(data, 4)
+    frame_id = _string_at(data, 16, n)
+    pos = 16 + n
+    pos += (-pos) % 4
+    (n,) = _U32.unpack_from(data, pos)
+    _string_at(data, pos + 4, n)            # child_frame_id
+    pos += 4 + n
+    pos += (4 - pos) % 8
+    x, y, _z, qx, qy, qz, qw, v, _vy, _vz, _wx, _wy, w = _ODOM_BODY.unpack_from(data, pos)
+    return OdometryFields(float(sec) + 1e-9 * float(nanosec), frame_id, x, y, qx, qy, qz, qw,
+                          v, w)
+
+
 def decode_odometry(data: bytes) -> OdometryFields | None:
     """The Odometry serialized in ``data`` (pose and twist, covariances skipped), or None
     when the bytes are not one.
     """
+    if data[:2] == _LE:   # the usual case
+        try:
+            return _odometry_little_endian(data)
+        except (IndexError, struct.error, UnicodeDecodeError):
+            return None
     return _decoded(data, _odometry)
 
 
