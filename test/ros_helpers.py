@@ -34,6 +34,15 @@ def executable(name: str) -> Path:
     return ROOT / 'install' / 'nonholonomic_coverage' / 'lib' / 'nonholonomic_coverage' / name
 
 
+def start_node(name: str, log: Path, domain: int, *ros_args: str) -> subprocess.Popen:
+    """The installed node ``name`` started with ``--ros-args *ros_args`` in ``domain``, its
+    stdout and stderr into ``log``.
+    """
+    with open(log, 'wb') as sink:
+        return subprocess.Popen([str(executable(name)), '--ros-args', *ros_args], stdout=sink,
+                                stderr=subprocess.STDOUT, env=ros_env(domain))
+
+
 def coverage(args: list[str], domain: int, timeout: float = 300.0) -> subprocess.CompletedProcess:
     """Run the ``coverage`` CLI to completion in its own domain."""
     return subprocess.run([str(executable('coverage')), *args], env=ros_env(domain),

@@ -22,6 +22,7 @@ from ros_helpers import (
     executable,
     private_domain,
     ros_env,
+    start_node,
     stop,
     wait_for_line,
 )
@@ -106,18 +107,11 @@ def start_agent_0(tmp_path, domain, *params, container=False):
     once for its agents and shares what it keeps).
     """
     log = tmp_path / 'agent.log'
-    if container:
-        command = [str(executable('agent_container')), '--ros-args', '-p', 'robot_ids:=[0]']
-    else:
-        command = [str(executable('agent')), '--ros-args', '-p', 'robot_id:=0',
-                   '-r', '__ns:=/robot_0']
-    command += ['-p', 'neighbour_timeout:=0.0']
-    for param in params:
-        command += ['-p', param]
-    with open(log, 'wb') as sink:
-        agent = subprocess.Popen(command, stdout=sink, stderr=subprocess.STDOUT,
-                                 env=ros_env(domain))
-    return agent, log
+    name, args = ('agent_container', ['-p', 'robot_ids:=[0]']) if container else \
+        ('agent', ['-p', 'robot_id:=0', '-r', '__ns:=/robot_0'])
+    for param in ('neighbour_timeout:=0.0', *params):
+        args += ['-p', param]
+    return start_node(name, log, domain, *args), log
 
 
 def test_an_agent_without_odometry_exits_3_after_its_timeout(tmp_path):
@@ -341,11 +335,8 @@ def test_in_real_time_a_robot_stands_until_it_has_heard_its_team(tmp_path):
 def test_bad_torques_never_reach_the_plant_or_the_odometry(tmp_path):
     domain = private_domain()
     log = tmp_path / 'sim.log'
-    with open(log, 'wb') as sink:
-        sim = subprocess.Popen([str(executable('simulator')), '--ros-args',
-                                '-p', 'robot_count:=1',
-                                '-p', 'barrier_timeout:=30.0', '-p', 'settle_time:=0.0'],
-                               stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    sim = start_node('simulator', log, domain, '-p', 'robot_count:=1',
+                     '-p', 'barrier_timeout:=30.0', '-p', 'settle_time:=0.0')
     try:
         with Probe(domain) as probe:
             assert probe.wait_for(lambda: len(probe.odoms) >= 1)     # tick 0

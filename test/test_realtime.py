@@ -23,7 +23,16 @@ from coverage_agents.ros_math import from_stamp
 from coverage_sim.analysis import bag_messages, read_bag
 from coverage_sim.bagtypes import coverage_typestore
 from coverage_sim.sim_status import status_dict
-from ros_helpers import ROOT, GraphNode, coverage, executable, private_domain, ros_env, stop
+from ros_helpers import (
+    ROOT,
+    GraphNode,
+    coverage,
+    executable,
+    private_domain,
+    ros_env,
+    start_node,
+    stop,
+)
 
 pytestmark = pytest.mark.ros
 S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
@@ -91,11 +100,8 @@ class Driver(GraphNode):
 def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_path):
     domain = private_domain()
     log = tmp_path / 'sim.log'
-    with open(log, 'wb') as sink:
-        sim = subprocess.Popen([str(executable('simulator')), '--ros-args',
-                                '-p', 'robot_count:=1', '-p', 'mode:=realtime',
-                                '-p', 'startup_timeout:=2.0', '-p', 'settle_time:=0.0'],
-                               stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    sim = start_node('simulator', log, domain, '-p', 'robot_count:=1', '-p', 'mode:=realtime',
+                     '-p', 'startup_timeout:=2.0', '-p', 'settle_time:=0.0')
     driver = Driver(domain, answers=10)
     try:
         assert driver.wait_for(lambda: len(driver.odoms) >= 40, 30.0)

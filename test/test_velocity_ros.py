@@ -5,7 +5,6 @@ cmd_vel, the simulator's robots follow it, the bag records it, bad commands are 
 from __future__ import annotations
 
 import math
-import subprocess
 
 import numpy as np
 import pytest
@@ -29,9 +28,8 @@ from ros_helpers import (
     ROOT,
     GraphNode,
     coverage_run,
-    executable,
     private_domain,
-    ros_env,
+    start_node,
     stop,
 )
 
@@ -112,12 +110,9 @@ class Driver(GraphNode):
 def test_bad_velocity_commands_never_reach_the_plant(tmp_path):
     domain = private_domain()
     log = tmp_path / 'sim.log'
-    with open(log, 'wb') as sink:
-        sim = subprocess.Popen([str(executable('simulator')), '--ros-args',
-                                '-p', 'robot_count:=1', '-p', 'command_interface:=velocity',
-                                '-p', 'velocity_limits:=[0.5, 3.0]',
-                                '-p', 'barrier_timeout:=30.0', '-p', 'settle_time:=0.0'],
-                               stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    sim = start_node('simulator', log, domain, '-p', 'robot_count:=1',
+                     '-p', 'command_interface:=velocity', '-p', 'velocity_limits:=[0.5, 3.0]',
+                     '-p', 'barrier_timeout:=30.0', '-p', 'settle_time:=0.0')
     driver = Driver(domain)
     try:
         assert driver.wait_for(lambda: len(driver.odoms) >= 1)        # tick 0

@@ -34,6 +34,7 @@ from ros_helpers import (
     private_domain,
     ros_env,
     scenario_only_bag,
+    start_node,
     stop,
     wait_for_line,
 )
@@ -324,14 +325,12 @@ def test_the_visualizer_draws_only_states_an_agent_would_accept(tmp_path):
     from visualization_msgs.msg import MarkerArray
 
     from coverage_agents.ros_common import RELIABLE
-    from ros_helpers import ros_env, stop
+    from ros_helpers import stop
 
     domain = private_domain()
     log = tmp_path / 'visualizer.log'
-    with open(log, 'wb') as sink:
-        proc = subprocess.Popen([str(executable('visualizer')), '--ros-args', '-p',
-                                 'expected_robots:=3', '-p', 'stale_after:=1e6'],
-                                stdout=sink, stderr=subprocess.STDOUT, env=ros_env(domain))
+    proc = start_node('visualizer', log, domain, '-p', 'expected_robots:=3',
+                      '-p', 'stale_after:=1e6')
     try:
         assert wait_for_line(log, 'markers on /coverage/markers')
         with Probe(domain) as probe:
