@@ -136,19 +136,38 @@ def _string_at(data: bytes, pos: int, n: int) -> str:
     return data[pos:pos + n - 1].decode('utf-8')
 
 
-def _state_little_endian(data: bytes) -> StateFields:
-    """An AgentState in little-endian CDR, with precompiled layouts (3 us instead of 12)."""
+def _header_little_endian(data: bytes) -> tuple[float, str, int]:
+    """(stamp [s], frame_id, the position after them aligned to 4) of a std_msgs/Header at
+    the start of a little-endian CDR message.
+    """
     sec, nanosec, n = _STAMP_LEN.unpack_from(data, 4)
     frame_id = _string_at(data, 16, n)
     pos = 16 + n
-    pos += (-pos) % 4
+    return float(sec) + 1e-9 * float(nanosec), frame_id, pos + (-pos) % 4
+
+
+def _fast_or_generic(data: bytes, fast: Callable[[bytes], _T],
+                     read: Callable[[_Reader], _T]) -> _T | None:
+    """``fast`` on little-endian bytes (the usual case), else the generic ``read``; None when
+    the bytes are malformed.
+    """
+    if data[:2] == _LE:
+        try:
+            return fast(data)
+        except (IndexError, struct.error, UnicodeDecodeError):
+            return None
+    return _decoded(data, read)
+
+
+def _state_little_endian(data: bytes) -> StateFields:
+    """An AgentState in little-endian CDR, with precompiled layouts (3 us instead of 12)."""
+    stamp, frame_id, pos = _header_little_endian(data)
     robot_id, n = _ID_LEN.unpack_from(data, pos)
     name = _string_at(data, pos + 8, n)
     pos += 8 + n
     pos += (4 - pos) % 8
     tick, x, y, theta, v, w, radius = _STATE_TAIL.unpack_from(data, pos)
-    return StateFields(float(sec) + 1e-9 * float(nanosec), frame_id, robot_id, name, tick, x, y,
-                       theta, v, w, radius)
+    return StateFields(stamp, frame_id, robot_id, name, tick, x, y, theta, v, w, radius)
 
 
 def _state(r: _Reader) -> StateFields:
@@ -164,12 +183,7 @@ def _state(r: _Reader) -> StateFields:
 
 def decode_agent_state(data: bytes) -> StateFields | None:
     """The AgentState serialized in ``data``, or None when the bytes are not one."""
-    if data[:2] == _LE:   # the usual case
-        try:
-            return _state_little_endian(data)
-        except (IndexError, struct.error, UnicodeDecodeError):
-            return None
-    return _decoded(data, _state)
+    return _fast_or_generic(data, _state_little_endian, _state)
 
 
 class CellFields(NamedTuple):
@@ -243,29 +257,20 @@ def _odometry(r: _Reader) -> OdometryFields:
 
 def _odometry_little_endian(data: bytes) -> OdometryFields:
     """An Odometry in little-endian CDR, with precompiled layouts (as the AgentState)."""
-    sec, nanosec, n = _STAMP_LEN.unpack_from(data, 4)
-    frame_id = _string_at(data, 16, n)
-    pos = 16 + n
-    pos += (-pos) % 4
+    stamp, frame_id, pos = _header_little_endian(data)
     (n,) = _U32.unpack_from(data, pos)
     _string_at(data, pos + 4, n)            # child_frame_id
     pos += 4 + n
     pos += (4 - pos) % 8
     x, y, _z, qx, qy, qz, qw, v, _vy, _vz, _wx, _wy, w = _ODOM_BODY.unpack_from(data, pos)
-    return OdometryFields(float(sec) + 1e-9 * float(nanosec), frame_id, x, y, qx, qy, qz, qw,
-                          v, w)
+    return OdometryFields(stamp, frame_id, x, y, qx, qy, qz, qw, v, w)
 
 
 def decode_odometry(data: bytes) -> OdometryFields | None:
     """The Odometry serialized in ``data`` (pose and twist, covariances skipped), or None
     when the bytes are not one.
     """
-    if data[:2] == _LE:   # the usual case
-        try:
-            return _odometry_little_endian(data)
-        except (IndexError, struct.error, UnicodeDecodeError):
-            return None
-    return _decoded(data, _odometry)
+    return _fast_or_generic(data, _odometry_little_endian, _odometry)
 
 
 # -- encoding ---------------------------------------------------------------------------------
