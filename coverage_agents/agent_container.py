@@ -19,8 +19,8 @@ from coverage_msgs.msg import AgentState
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from coverage_agents.agent_core import RobotState, step_together
-from coverage_agents.agent_node import CoverageAgent
+from coverage_agents.agent_core import step_together
+from coverage_agents.agent_node import CoverageAgent, neighbour_state
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
     CLOCK_READER,
@@ -31,7 +31,6 @@ from coverage_agents.ros_common import (
     robot_name,
     run_node,
 )
-from coverage_agents.ros_math import tick_of
 from coverage_agents.validation import received_state_problem
 from coverage_agents.wire import decode_agent_state, decode_clock
 
@@ -58,13 +57,10 @@ class AgentContainer(Node):
                   a.config.staleness) for a in self.agents}
         self.shared = len(alike) == 1 and \
             all(a.drop_probability == 0.0 and a.delay == 0.0 for a in self.agents)
-        self.neighbours: dict[int, RobotState] = {}
-        self.neighbour_ticks: dict[int, int] = {}
+        self.table = first.table
         if self.shared:
             for agent in self.agents:
-                agent.neighbours = self.neighbours
-                agent.neighbour_ticks = self.neighbour_ticks
-        self.rate = first.config.control_rate
+                agent.table = self.table
         self.frame_id, self.bounds = first.config.frame_id, first.config.bounds
         self.team_max = first.team_max
         self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS,
@@ -95,20 +91,14 @@ class AgentContainer(Node):
         owner = self.by_id.get(robot_id)
         if owner is not None:
             owner.own_state(msg.stamp, msg.x, msg.y)
-        # The newest odometry of the process: its agents share one clock.
-        newest = max(agent.last_odom_stamp for agent in self.agents)
-        if self.agents[0].from_future(msg.stamp, newest):
+        # Against the newest odometry of the process: its agents share one clock.
+        if self.table.from_future(msg.stamp):
             return self.reject(f'agent state of robot {robot_id} from the future '
                                f'({msg.stamp:.3f} s)', 'input', but=robot_id)
-        known = self.neighbours.get(robot_id)
-        if known is not None and msg.stamp < known.stamp:
+        tick = self.table.keep(neighbour_state(msg))
+        if tick is None:
             return self.reject(f'agent state of robot {robot_id} older than the one known',
                                'input', but=robot_id)
-        state = RobotState(robot_id, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius,
-                           msg.stamp)
-        tick = tick_of(msg.stamp, self.rate)
-        self.neighbours[robot_id] = state
-        self.neighbour_ticks[robot_id] = tick
         due = [agent for agent in self.agents
                if agent is not owner and agent.heard(robot_id, tick)]
         if due:

@@ -82,6 +82,43 @@ EXTRA_PARAMETERS = {
 }
 
 
+class NeighbourTable:
+    """What an agent knows of the other robots: the newest kept state of each, its control
+    tick, and the newest odometry stamp of the agents using the table (one agent, or all of
+    a container's, which share one table), against which states from the future are told.
+    """
+
+    def __init__(self, control_rate: float, staleness: float) -> None:
+        self.states: dict[int, RobotState] = {}
+        self.ticks: dict[int, int] = {}
+        self.rate = control_rate
+        self.horizon = 10.0 * staleness   # [s] ahead of the newest odometry: the future
+        self.newest_odometry = -math.inf
+
+    def from_future(self, stamp: float) -> bool:
+        """True when a state stamped ``stamp`` lies further ahead of the newest odometry than
+        any clock skew explains (never before the first odometry).
+        """
+        return stamp > self.newest_odometry + self.horizon and self.newest_odometry > -math.inf
+
+    def keep(self, state: RobotState) -> int | None:
+        """Keep ``state`` unless a newer one of its robot is known; its control tick, or
+        None when it was older.
+        """
+        known = self.states.get(state.robot_id)
+        if known is not None and state.stamp < known.stamp:
+            return None
+        tick = tick_of(state.stamp, self.rate)
+        self.states[state.robot_id] = state
+        self.ticks[state.robot_id] = tick
+        return tick
+
+
+def neighbour_state(msg: StateFields) -> RobotState:
+    """The RobotState of a received (and checked) AgentState."""
+    return RobotState(msg.robot_id, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius, msg.stamp)
+
+
 class CoverageAgent(Node):
     """One robot's agent; see the module docstring."""
 
@@ -128,8 +165,8 @@ class CoverageAgent(Node):
         self.rng = random.Random(int(extra['fault_seed']) * 1_000_003 + self.robot_id)
         self.delayed: collections.deque[tuple[float, RobotState]] = collections.deque()
         self.dropped_states = 0
-        self.neighbours: dict[int, RobotState] = {}
-        self.neighbour_ticks: dict[int, int] = {}   # the control tick of each of those states
+        # The container replaces it with the table all its agents share.
+        self.table = NeighbourTable(self.config.control_rate, self.config.staleness)
         self.absent: set[int] = set()
         self.pending: tuple[RobotState, int, float, float] | None = None
         self.state_after_step: bytes | None = None   # serialized (coverage_agents.wire)
@@ -226,6 +263,7 @@ class CoverageAgent(Node):
                          self.config.radius, stamp)
         interval = stamp - self.last_odom_stamp
         self.last_odom_stamp = stamp
+        self.table.newest_odometry = max(self.table.newest_odometry, stamp)
         self.last_odom_wall = time.monotonic()
         if self.first_odom_stamp is None:
             self.first_odom_stamp = stamp
@@ -284,11 +322,10 @@ class CoverageAgent(Node):
             return self.reject(*problem)
         if msg.robot_id == self.robot_id:
             return self.own_state(msg.stamp, msg.x, msg.y)
-        if self.from_future(msg.stamp, self.last_odom_stamp):
+        if self.table.from_future(msg.stamp):
             return self.reject(f'agent state of robot {msg.robot_id} from the future '
                                f'({msg.stamp:.3f} s)')
-        state = RobotState(msg.robot_id, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius,
-                           msg.stamp)
+        state = neighbour_state(msg)
         if self.drop_probability > 0.0 and self.rng.random() < self.drop_probability:
             self.dropped_states += 1
             return None
@@ -309,22 +346,12 @@ class CoverageAgent(Node):
             self.reject(f"a state from another robot claiming this robot's id "
                         f'{self.robot_id} (duplicate robot id)', 'duplicate')
 
-    def from_future(self, stamp: float, newest_odometry: float) -> bool:
-        """True when a neighbour state stamped ``stamp`` lies further ahead of the newest
-        odometry (``newest_odometry`` [s]; -inf: none yet) than any clock skew explains.
-        """
-        return stamp > newest_odometry + 10.0 * self.config.staleness and \
-            newest_odometry > -math.inf
-
     def accept(self, state: RobotState) -> None:
         """Keep a valid neighbour state unless a newer one is known; step if it completes."""
-        known = self.neighbours.get(state.robot_id)
-        if known is not None and state.stamp < known.stamp:
+        tick = self.table.keep(state)
+        if tick is None:
             return self.reject(f'agent state of robot {state.robot_id} older than the one '
                                f'known')
-        tick = tick_of(state.stamp, self.config.control_rate)
-        self.neighbours[state.robot_id] = state
-        self.neighbour_ticks[state.robot_id] = tick
         if self.heard(state.robot_id, tick):
             self.try_step()
         return None
@@ -404,8 +431,8 @@ class CoverageAgent(Node):
             return None
         own, tick, deadline, interval = self.pending
         if self.awaiting is None:
-            waiting = (self.expected | set(self.neighbours)) - self.absent - {self.robot_id}
-            ticks = self.neighbour_ticks
+            waiting = (self.expected | set(self.table.states)) - self.absent - {self.robot_id}
+            ticks = self.table.ticks
             self.awaiting = {j for j in waiting if ticks.get(j, -1) < tick}
         missing = self.awaiting
         if missing and not deadline_passed and time.monotonic() < deadline:
@@ -427,8 +454,8 @@ class CoverageAgent(Node):
             # Real time: never drive blind. A robot that has not yet heard every team mate
             # (at start-up, discovery may still be matching) stands still, for at most
             # first_tick_timeout; a robot 4 mm away it does not know of would be hit.
-            # (Heard robots stay in self.neighbours, so once every one is, it stays so.)
-            unheard = self.expected - set(self.neighbours) - self.absent
+            # (Heard robots stay in the table, so once every one is, it stays so.)
+            unheard = self.expected - set(self.table.states) - self.absent
             if unheard and self.neighbour_timeout == 0.0:
                 if time.monotonic() - self.first_odom_wall < self.first_tick_timeout:
                     reason = f'waiting for the first states of robot(s) {sorted(unheard)}'
@@ -440,7 +467,7 @@ class CoverageAgent(Node):
                                           f'odometry; covering without them until they are '
                                           f'heard')
             self.team_heard = True
-        return ((self.core, own, list(self.neighbours.values()), own.stamp,
+        return ((self.core, own, list(self.table.states.values()), own.stamp,
                  interval if math.isfinite(interval) else None), tick, interval)
 
     def finish_step(self, own: RobotState, tick: int, interval: float,
@@ -473,7 +500,7 @@ class CoverageAgent(Node):
         if self.state_after_step is not None:
             self.state_pub.publish(self.state_after_step)
             self.state_after_step = None
-        ages = [own.stamp - s.stamp for s in self.neighbours.values()
+        ages = [own.stamp - s.stamp for s in self.table.states.values()
                 if own.stamp - s.stamp <= self.config.staleness and
                 s.robot_id != self.robot_id]
         self.status_pub.publish(encode_coverage_status(
