@@ -50,13 +50,12 @@ def _special(libm: Any, name: str, x: NDArray[np.float64], out: NDArray[np.float
     result = np.empty_like(x) if out is None else out
     if x.size == 0:
         return result
-    if scipy_rows is None:
-        scipy_rows = np.full(len(x), x.size > _LIBM_MAX)
-    if scipy_rows.all():
+    everything = x.size > _LIBM_MAX if scipy_rows is None else bool(scipy_rows.all())
+    if everything:
         import scipy.special
         getattr(scipy.special, name)(x, out=result)
         return result
-    if scipy_rows.any():
+    if scipy_rows is not None and scipy_rows.any():
         import scipy.special
         result[scipy_rows] = getattr(scipy.special, name)(x[scipy_rows])
         small = ~scipy_rows
