@@ -410,12 +410,16 @@ def table_system(out: Path, sizes: Sequence[int], container_ks: Sequence[int],
                              1e3 * p.get('simulator', {}).get('cpu_s_steady', math.nan) /
                              steady,
                              1e3 * p['recorder']['cpu_s_steady'] / steady,
+                             1e3 * p.get('visualizer', {}).get('cpu_s_steady', math.nan) /
+                             steady,
+                             1e3 * p.get('runner', {}).get('cpu_s_steady', math.nan) / steady,
                              p['agent']['peak_mb_max'],
                              p['agent']['peak_mb_mean'] * p['agent']['count'] / n])
     text = write_table(out, 'system', ['N', 'mode', 'real_time_factor', 'wall_ms_per_tick',
                                        'receptions_per_s', 'of_ceiling',
                                        'at_rtf1_of_ceiling', 'agents_cpu_ms_tick',
                                        'simulator_cpu_ms_tick', 'recorder_cpu_ms_tick',
+                                       'visualizer_cpu_ms_tick', 'runner_cpu_ms_tick',
                                        'peak_mb_per_process', 'mb_per_robot'], rows,
                        f'5. ROS system, lockstep, s1_gaussian, {duration} s sim (CPU per tick '
                        f'in steady state: after the first simulated second)')

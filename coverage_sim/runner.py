@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -37,6 +38,8 @@ RECORDER_CLOSE_TIMEOUT = 120.0
 WARMUP_S = 1.0
 #: Wall seconds to wait after the last tick for every live agent's answer to it.
 FINAL_ANSWER_TIMEOUT = 10.0
+#: Wall seconds between two redraws of the progress line.
+PROGRESS_PERIOD = 0.5
 SIMULATOR_MODULE = 'coverage_sim.simulator_node'
 RECORDER_MODULE = 'coverage_sim.recorder_node'
 VISUALIZER_MODULE = 'coverage_sim.visualizer_node'
@@ -236,6 +239,12 @@ def process_usage(pid: int) -> tuple[float, float] | None:
     return cpu, peak
 
 
+def runner_cpu() -> float:
+    """CPU seconds of this process (the runner) so far, user and system."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
             watcher: bool = True) -> dict[str, Path]:
     """Create the run directory with scenario.yaml and the parameter files (``watcher``:
@@ -404,6 +413,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             if warm is None and sim_t >= warm_t:
                 warm = {c.process.pid: u[0] for c in run.children
                         if (u := process_usage(c.process.pid)) is not None}
+                warm[os.getpid()] = runner_cpu()
                 warm_sim = (int(watcher.sim['tick']), float(watcher.sim.get('cpu_s', 0.0)))
             while pending and sim_t >= pending[0].t:
                 fault = pending.pop(0)
@@ -470,6 +480,11 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                                          FINAL_ANSWER_TIMEOUT)
             watcher.close()
         time.sleep(0.5)  # let the recorder take the last messages
+        # The runner's own CPU (its watcher takes the agents' status), beside its children's.
+        usage_by_role['runner'] = {
+            'cpu_s': runner_cpu(), 'peak_mb': [resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+                                               / 1024], 'robots': 0,
+            'cpu_s_steady': runner_cpu() - warm[os.getpid()] if warm is not None else 0.0}
         for c in run.children:
             usage = process_usage(c.process.pid) if c.process.poll() is None else None
             if usage is not None:
@@ -554,9 +569,9 @@ class ProgressWatcher:
         import rclpy
         from coverage_msgs.msg import CoverageStatus, SimStatus
         from rclpy.context import Context
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         from coverage_agents.ros_common import (
-            RELIABLE,
             SIM_STATUS_TOPIC,
             STATUS_TOPIC,
             STREAM_LATCHED,
@@ -572,7 +587,20 @@ class ProgressWatcher:
         self.errors: dict[int, float] = {}
         self.answered: dict[int, int] = {}     # robot -> newest tick its status describes
         self.sim: dict[str, Any] = {}
-        self.node.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE)
+        self.taken = 0
+        # The agents' status comes N times a tick, and taking each one cost the runner as
+        # much CPU as the recorder (21 ms a tick at N = 100). The runner needs only each
+        # robot's newest: for a progress line every PROGRESS_PERIOD and for the last tick's
+        # answers at the end. So its reader has its own node and executor, spun only then,
+        # and a KEEP_LAST history of 2 samples per robot, in which DDS replaces the oldest
+        # (a reader's full KEEP_LAST history holds no writer back).
+        self.status_node = rclpy.create_node('coverage_runner_status', context=self.context)
+        self.status_executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.status_executor.add_node(self.status_node)
+        self.status_node.create_subscription(
+            CoverageStatus, STATUS_TOPIC, self.on_status,
+            QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2 * max(1, scenario.n_robots),
+                       reliability=ReliabilityPolicy.RELIABLE))
         self.node.create_subscription(SimStatus, SIM_STATUS_TOPIC,
                                       lambda m: self.sim.update(status_dict(m)),
                                       STREAM_LATCHED)
@@ -581,8 +609,18 @@ class ProgressWatcher:
 
     def on_status(self, msg: Any) -> None:
         """Keep each robot's latest position error and tick."""
+        self.taken += 1
         self.errors[msg.robot_id] = msg.position_error
         self.answered[msg.robot_id] = max(msg.tick, self.answered.get(msg.robot_id, -1))
+
+    def take_statuses(self) -> int:
+        """Take every status the reader holds now (at most its depth); how many."""
+        before = self.taken
+        while True:
+            count = self.taken
+            self.status_executor.spin_once(timeout_sec=0.0)
+            if self.taken == count:
+                return self.taken - before
 
     def wait_for_answers(self, tick: int, robots: set[int], timeout: float) -> bool:
         """Spin until every robot of ``robots`` has reported ``tick`` (or ``timeout`` wall
@@ -590,9 +628,10 @@ class ProgressWatcher:
         """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
+            self.take_statuses()
             if all(self.answered.get(i, -1) >= tick for i in robots):
                 return True
-            self.executor.spin_once(timeout_sec=0.05)
+            self.status_executor.spin_once(timeout_sec=0.05)
         return False
 
     def poll(self, seconds: float) -> None:
@@ -600,9 +639,11 @@ class ProgressWatcher:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
-        if not self.show or time.monotonic() - self.last_print < 0.5 or not self.sim:
+        if not self.show or time.monotonic() - self.last_print < PROGRESS_PERIOD or \
+                not self.sim:
             return
         self.last_print = time.monotonic()
+        self.take_statuses()
         t = float(self.sim.get('t', 0.0))
         frac = min(1.0, t / self.duration) if self.duration > 0 else 0.0
         bar = '#' * int(30 * frac) + '-' * (30 - int(30 * frac))
@@ -620,5 +661,7 @@ class ProgressWatcher:
         if self.show and sys.stdout.isatty():
             print()
         self.executor.shutdown()
+        self.status_executor.shutdown()
         self.node.destroy_node()
+        self.status_node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import math
+import re
+
 import numpy as np
 import pytest
 
@@ -21,9 +25,15 @@ run = coverage_run
 
 @pytest.fixture(scope='module')
 def lockstep_runs(tmp_path_factory):
+    """Two equal runs; the second shows its progress lines (in stdout.txt of its output)."""
     tmp = tmp_path_factory.mktemp('lockstep')
     args = ['--seed', '3', '--set', 'robots.count=5', '--duration', '6']
-    return [run(tmp, f'run{k}', S1, *args) for k in range(2)]
+    first = run(tmp, 'run0', S1, *args)
+    out = tmp / 'run1'
+    res = coverage(['run', S1, '--out', str(out), *args], private_domain())
+    assert res.returncode == 0, res.stdout + res.stderr
+    (out / 'stdout.txt').write_text(res.stdout)
+    return [first, (out, json.loads((out / 'summary.json').read_text()))]
 
 
 def test_lockstep_run_reproduces_the_reference_simulation(lockstep_runs):
@@ -64,6 +74,18 @@ def test_scenario_1_run_converges_and_the_bag_holds_every_topic(lockstep_runs):
         assert key in summary
     assert {p.name for p in (out / 'logs').iterdir()} == \
         {'recorder.log', 'simulator.log', 'visualizer.log'} | {f'robot_{i}.log' for i in range(5)}
+
+
+def test_the_progress_line_follows_the_agents_status_and_the_runner_costs_little(
+        lockstep_runs):
+    out, summary = lockstep_runs[1]
+    # The runner takes the agents' status only to draw its line (every 0.5 s wall), yet the
+    # line shows each robot's newest error: the MSE falls as the swarm converges.
+    mse = [float(m) for m in re.findall(r'MSE=(\S+) m\^2', (out / 'stdout.txt').read_text())]
+    assert len(mse) >= 2 and all(math.isfinite(m) for m in mse[1:]), mse
+    assert mse[-1] < mse[1] / 10
+    runner = summary['processes']['runner']
+    assert 0 < runner['cpu_s_steady'] < runner['cpu_s']
 
 
 def test_scenario_3_run_has_no_collision(tmp_path):
