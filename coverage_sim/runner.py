@@ -28,6 +28,11 @@ CONTAINER_MODULE = 'coverage_agents.agent_container'
 #: With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, rmw_fastrtps (Jazzy) sets Fast DDS'
 #: maxInitialPeersRange to 32: about 32 processes on one host discover each other, no more.
 LOCALHOST_PARTICIPANTS = 32
+#: How rmw_fastrtps (Jazzy) sends: its default, ASYNCHRONOUS, hands every sample to a sender
+#: thread; SYNCHRONOUS sends it in the publishing thread, which took 10 to 25 % less CPU per
+#: tick in every role at N = 100 (no wake-up and hand-over per sample) and sends large
+#: samples (300 kB, fragmented over UDP) as well. Later ROS 2 releases made it the default.
+PUBLICATION_MODE = 'SYNCHRONOUS'
 #: config/fastdds/localhost_many.xml: localhost discovery of up to this many processes.
 MANY_PARTICIPANTS = 100
 MANY_PROFILE = Path(__file__).resolve().parents[1] / 'config' / 'fastdds' / 'localhost_many.xml'
@@ -79,6 +84,7 @@ def run_environment(domain_id: int | None = None, participants: int = 0) -> dict
         env['ROS_DOMAIN_ID'] = str(os.getpid() % 100 + 1)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
+    env.setdefault('RMW_FASTRTPS_PUBLICATION_MODE', PUBLICATION_MODE)
     env['PYTHONUNBUFFERED'] = '1'
     if env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and \
             participants > LOCALHOST_PARTICIPANTS:

@@ -153,6 +153,15 @@ def test_a_robots_own_echoes_are_no_duplicate_but_an_impostor_is(tmp_path, per_p
     assert math.isfinite(json.loads((out / 'summary.json').read_text())['mse_final'])
 
 
+def test_the_runs_processes_publish_synchronously_unless_the_user_says_otherwise(
+        monkeypatch):
+    from coverage_sim.runner import run_environment
+    monkeypatch.delenv('RMW_FASTRTPS_PUBLICATION_MODE', raising=False)
+    assert run_environment(1)['RMW_FASTRTPS_PUBLICATION_MODE'] == 'SYNCHRONOUS'
+    monkeypatch.setenv('RMW_FASTRTPS_PUBLICATION_MODE', 'ASYNCHRONOUS')
+    assert run_environment(1)['RMW_FASTRTPS_PUBLICATION_MODE'] == 'ASYNCHRONOUS'
+
+
 def test_more_processes_than_localhost_discovery_finds_run_with_the_profile(tmp_path):
     # 34 agents + simulator + recorder + runner = 37 processes: rmw_fastrtps' LOCALHOST
     # discovery finds 32; config/fastdds/localhost_many.xml finds them all.
