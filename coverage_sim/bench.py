@@ -54,6 +54,47 @@ def median_spread(samples: Sequence[float]) -> tuple[float, float, float]:
     return statistics.median(samples), min(samples), max(samples)
 
 
+def busy_loop(count: int) -> tuple[float, float]:
+    """(wall, CPU) seconds of ``count`` additions in pure Python."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    total = 0
+    for i in range(count):
+        total += i
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
+def machine_capacity(count: int = 2_000_000, rounds: int = 3) -> dict[str, float]:
+    """How much CPU this machine gives right now: a busy loop alone, then one loop per core
+    at once (medians over ``rounds``). ``effective_cores`` = cores * alone / together (wall):
+    2 on two free cores, about 1 when a virtual machine's host gives it one core's worth.
+    ``cpu_share`` is CPU over wall time of the loops run together: below 1, the loops were
+    runnable but not running (the host took the time; no steal shows in /proc/stat here).
+    """
+    import multiprocessing
+    cores = os.cpu_count() or 1
+    alone, together, share = [], [], []
+    with multiprocessing.get_context('spawn').Pool(cores) as pool:
+        pool.map(busy_loop, [1000] * cores)           # the workers started
+        for _ in range(rounds):
+            alone.append(busy_loop(count)[0])
+            t0 = time.perf_counter()
+            runs = pool.map(busy_loop, [count] * cores)
+            together.append(time.perf_counter() - t0)
+            share.append(sum(c for _, c in runs) / sum(w for w, _ in runs))
+    one, all_ = statistics.median(alone), statistics.median(together)
+    return {'cores': cores, 'loop_alone_s': one, 'loops_together_s': all_,
+            'effective_cores': cores * one / all_, 'cpu_share': statistics.median(share)}
+
+
+def capacity_line(when: str) -> str:
+    """One line of the bench's report: the machine's capacity ``when`` (start, end)."""
+    c = machine_capacity()
+    return (f'Machine at the {when}: {c["cores"]} cores, {c["effective_cores"]:.2f} effective '
+            f'(one busy loop alone {1e3 * c["loop_alone_s"]:.0f} ms, one per core at once '
+            f'{1e3 * c["loops_together_s"]:.0f} ms, CPU share {c["cpu_share"]:.2f}); '
+            f'wall-clock numbers (real-time factors) scale with it, CPU per tick does not.\n')
+
+
 def timed(fn: Callable[[], Any], repeats: int) -> list[float]:
     """Wall seconds of ``repeats`` calls."""
     out = []
@@ -519,7 +560,9 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     only = {int(x) for x in args.only.split(',')}
     domain = int(os.environ.get('ROS_DOMAIN_ID', os.getpid() % 100 + 1))
-    parts = [f'# coverage bench ({time.strftime("%Y-%m-%d %H:%M")}, {os.cpu_count()} cores)\n']
+    parts = [f'# coverage bench ({time.strftime("%Y-%m-%d %H:%M")}, {os.cpu_count()} cores)\n',
+             capacity_line('start')]
+    print(f'[coverage bench] {parts[-1]}', end='', flush=True)
 
     def guarded(name: str, make: Callable[[], str]) -> None:
         """Measure one table; a failure is written to <name>.failed.txt, not fatal."""
@@ -570,6 +613,8 @@ def main(argv: list[str] | None = None) -> int:
         guarded('peer', lambda: table_peer(out, args.repeats,
                                            [int(x) for x in args.peer_sizes.split(',')],
                                            args.peer_check, args.peer_threads))
+    parts.append(capacity_line('end'))
+    print(f'[coverage bench] {parts[-1]}', end='', flush=True)
     (out / 'bench.md').write_text('\n'.join(parts))
     print(f'[coverage bench] tables in {out}', flush=True)
     return 0

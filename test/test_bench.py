@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import re
 import subprocess
 
 from ros_helpers import executable, private_domain, ros_env
@@ -26,7 +27,19 @@ def test_coverage_bench_writes_every_table_it_was_asked_for(tmp_path):
     transport = list(csv.DictReader(open(out / 'transport.csv')))
     # 3 peers each hear all 3 publishers at 20 Hz for 2 s: about 360 receptions, 180/s.
     assert all(100 < float(r['receptions_per_s']) < 250 for r in transport), transport
-    assert 'Ceiling' in (out / 'bench.md').read_text()
+    report = (out / 'bench.md').read_text()
+    assert 'Ceiling' in report
+    # The machine's capacity at the start and at the end, as numbers a reader can use.
+    assert len(re.findall(r'Machine at the (?:start|end): \d+ cores, \d+\.\d+ effective',
+                          report)) == 2, report
+
+
+def test_the_machine_capacity_is_a_share_of_the_cores():
+    from coverage_sim.bench import machine_capacity
+    c = machine_capacity(count=200_000, rounds=1)
+    assert 0 < c['effective_cores'] <= 1.5 * c['cores']
+    assert 0 < c['cpu_share'] <= 1.05
+    assert c['loop_alone_s'] > 0 and c['loops_together_s'] > 0
 
 
 def test_the_realtime_table_reports_lateness_and_a_failing_table_ends_only_itself(tmp_path):
