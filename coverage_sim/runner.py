@@ -28,11 +28,14 @@ CONTAINER_MODULE = 'coverage_agents.agent_container'
 #: With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, rmw_fastrtps (Jazzy) sets Fast DDS'
 #: maxInitialPeersRange to 32: about 32 processes on one host discover each other, no more.
 LOCALHOST_PARTICIPANTS = 32
-#: How rmw_fastrtps (Jazzy) sends: its default, ASYNCHRONOUS, hands every sample to a sender
-#: thread; SYNCHRONOUS sends it in the publishing thread, which took 10 to 25 % less CPU per
-#: tick in every role at N = 100 (no wake-up and hand-over per sample) and sends large
-#: samples (300 kB, fragmented over UDP) as well. Later ROS 2 releases made it the default.
-PUBLICATION_MODE = 'SYNCHRONOUS'
+#: How rmw_fastrtps (Jazzy) sends, per mode of the run. Its default, ASYNCHRONOUS, hands each
+#: sample to a sender thread; SYNCHRONOUS sends it in the publishing thread. Lockstep is bound
+#: by CPU, and SYNCHRONOUS took 10 to 25 % less of it per tick in every role (N = 100, K = 50).
+#: Real time is bound by latency, and there ASYNCHRONOUS brought more commands within one
+#: period (s3_bimodal, N = 20, seeds 1-4 in pairs: 80-93 % against 63-81 %): an agent's
+#: thread is not held while its state fans out to every team mate. (300 kB samples go over
+#: UDP in both.) A user's RMW_FASTRTPS_PUBLICATION_MODE is kept.
+PUBLICATION_MODE = {'lockstep': 'SYNCHRONOUS', 'realtime': 'ASYNCHRONOUS'}
 #: config/fastdds/localhost_many.xml: localhost discovery of up to this many processes.
 MANY_PARTICIPANTS = 100
 MANY_PROFILE = Path(__file__).resolve().parents[1] / 'config' / 'fastdds' / 'localhost_many.xml'
@@ -70,8 +73,10 @@ def ros_params_file(path: Path, params: dict[str, Any]) -> None:
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}, sort_keys=True))
 
 
-def run_environment(domain_id: int | None = None, participants: int = 0) -> dict[str, str]:
-    """The environment of the run's processes: a private domain, localhost discovery.
+def run_environment(domain_id: int | None = None, participants: int = 0,
+                    mode: str = 'lockstep') -> dict[str, str]:
+    """The environment of the run's processes: a private domain, localhost discovery, the
+    publication mode that suits the run's ``mode`` (PUBLICATION_MODE).
 
     More than LOCALHOST_PARTICIPANTS processes (``participants``) on localhost discovery get
     the Fast DDS profile config/fastdds/localhost_many.xml instead, which finds up to
@@ -84,7 +89,7 @@ def run_environment(domain_id: int | None = None, participants: int = 0) -> dict
         env['ROS_DOMAIN_ID'] = str(os.getpid() % 100 + 1)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
-    env.setdefault('RMW_FASTRTPS_PUBLICATION_MODE', PUBLICATION_MODE)
+    env.setdefault('RMW_FASTRTPS_PUBLICATION_MODE', PUBLICATION_MODE[mode])
     env['PYTHONUNBUFFERED'] = '1'
     if env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and \
             participants > LOCALHOST_PARTICIPANTS:
@@ -364,7 +369,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     # simulator, recorder, the runner's own node, the visualizer and the live view
     participants = agent_processes + 3 + int(markers) + int(live is not None)
     # ValueError before anything is written; multicast discovery (--hosts) has no limit
-    env = run_environment(domain_id, 0 if placement else participants)
+    env = run_environment(domain_id, 0 if placement else participants, mode)
     if placement is not None:
         check_groups(placement, agent_groups(scenario.n_robots, robots_per_process))
     paths = prepare(scenario, out, mode, agent_processes)

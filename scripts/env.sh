@@ -37,8 +37,5 @@ COLCON_CURRENT_PREFIX="$_cov_root/install" . "$_cov_root/install/local_setup.sh"
 # for Fast DDS with the default port mapping; 0 is the common default, so skip it).
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 100) + 1 ))}"
-# Samples sent in the publishing thread, not handed to a sender thread (rmw_fastrtps' Jazzy
-# default): less CPU per message; coverage run sets the same (runner.PUBLICATION_MODE).
-export RMW_FASTRTPS_PUBLICATION_MODE="${RMW_FASTRTPS_PUBLICATION_MODE:-SYNCHRONOUS}"
 export COVERAGE_ROOT="$_cov_root"
 unset _cov_root _cov_venv _cov_libs _d

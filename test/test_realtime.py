@@ -153,11 +153,13 @@ def test_a_robots_own_echoes_are_no_duplicate_but_an_impostor_is(tmp_path, per_p
     assert math.isfinite(json.loads((out / 'summary.json').read_text())['mse_final'])
 
 
-def test_the_runs_processes_publish_synchronously_unless_the_user_says_otherwise(
+def test_lockstep_publishes_synchronously_real_time_not_unless_the_user_says_so(
         monkeypatch):
     from coverage_sim.runner import run_environment
     monkeypatch.delenv('RMW_FASTRTPS_PUBLICATION_MODE', raising=False)
     assert run_environment(1)['RMW_FASTRTPS_PUBLICATION_MODE'] == 'SYNCHRONOUS'
+    assert run_environment(1, mode='realtime')['RMW_FASTRTPS_PUBLICATION_MODE'] == \
+        'ASYNCHRONOUS'
     monkeypatch.setenv('RMW_FASTRTPS_PUBLICATION_MODE', 'ASYNCHRONOUS')
     assert run_environment(1)['RMW_FASTRTPS_PUBLICATION_MODE'] == 'ASYNCHRONOUS'
 
