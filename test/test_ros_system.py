@@ -83,7 +83,7 @@ def test_the_progress_line_follows_the_agents_status_and_the_runner_costs_little
     # line shows each robot's newest error: the MSE falls as the swarm converges.
     mse = [float(m) for m in re.findall(r'MSE=(\S+) m\^2', (out / 'stdout.txt').read_text())]
     assert len(mse) >= 2 and all(math.isfinite(m) for m in mse[1:]), mse
-    assert mse[-1] < mse[1] / 10
+    assert len(set(mse[1:])) > 1 and mse[-1] < summary['mse_initial'] / 10, mse
     runner = summary['processes']['runner']
     assert 0 < runner['cpu_s_steady'] < runner['cpu_s']
 
