@@ -31,10 +31,12 @@ LOCALHOST_PARTICIPANTS = 32
 #: How rmw_fastrtps (Jazzy) sends, per mode of the run. Its default, ASYNCHRONOUS, hands each
 #: sample to a sender thread; SYNCHRONOUS sends it in the publishing thread. Lockstep is bound
 #: by CPU, and SYNCHRONOUS took 10 to 25 % less of it per tick in every role (N = 100, K = 50).
-#: Real time is bound by latency, and there ASYNCHRONOUS brought more commands within one
-#: period (s3_bimodal, N = 20, seeds 1-4 in pairs: 80-93 % against 63-81 %): an agent's
-#: thread is not held while its state fans out to every team mate. (300 kB samples go over
-#: UDP in both.) A user's RMW_FASTRTPS_PUBLICATION_MODE is kept.
+#: Real time is bound by latency and keeps the asynchronous default (an agent's thread is
+#: not held while its state fans out to every team mate): in pairs (s3_bimodal, N = 20,
+#: seeds 1-4) neither brought more commands within one period on a quiet machine (72-95 %
+#: synchronous, 73-97 % asynchronous); beside a CPU hog, asynchronous did (80-93 % against
+#: 63-81 %). (300 kB samples go over UDP in both.) A user's RMW_FASTRTPS_PUBLICATION_MODE is
+#: kept.
 PUBLICATION_MODE = {'lockstep': 'SYNCHRONOUS', 'realtime': 'ASYNCHRONOUS'}
 #: config/fastdds/localhost_many.xml: localhost discovery of up to this many processes.
 MANY_PARTICIPANTS = 100
