@@ -187,33 +187,38 @@ def decode_agent_state(data: bytes) -> StateFields | None:
 
 
 class CellFields(NamedTuple):
-    """What a drawing needs of a coverage_msgs/CoverageStatus (stamp in seconds)."""
+    """What a drawing and a progress line need of a coverage_msgs/CoverageStatus (stamp in
+    seconds).
+    """
 
     stamp: float
     frame_id: str
     robot_id: int
+    tick: int
     polygon: list[tuple[float, float]]
     centroid: tuple[float, float]
+    position_error: float
 
 
 def _cell(r: _Reader) -> CellFields:
     stamp = _stamp(r)
     frame_id = r.string()
     (robot_id,) = r.unpack('I', 4)
-    r.skip(8, 1)                    # tick
+    (tick,) = r.unpack('Q', 8)
     (count,) = r.unpack('I', 4)
     if count > MAX_VERTICES:
         raise IndexError('too many vertices')
     flat = r.unpack('f', 4, 3 * int(count))
     r.skip(8, 1)                    # cell_mass
-    cx, cy, _cz = r.unpack('d', 8, 3)
+    cx, cy, _cz, error = r.unpack('d', 8, 4)
     polygon = [(float(flat[k]), float(flat[k + 1])) for k in range(0, len(flat), 3)]
-    return CellFields(stamp, frame_id, int(robot_id), polygon, (float(cx), float(cy)))
+    return CellFields(stamp, frame_id, int(robot_id), int(tick), polygon,
+                      (float(cx), float(cy)), float(error))
 
 
 def decode_status_cell(data: bytes) -> CellFields | None:
-    """The cell and centroid of the CoverageStatus serialized in ``data``, or None when the
-    bytes are not one (the fields after the centroid are not read).
+    """The cell, centroid, tick and position error of the CoverageStatus serialized in
+    ``data``, or None when the bytes are not one (the fields after them are not read).
     """
     return _decoded(data, _cell)
 

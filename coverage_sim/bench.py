@@ -443,19 +443,16 @@ def table_system(out: Path, sizes: Sequence[int], container_ks: Sequence[int],
                 rec_s = per_tick * ticks / wall
                 at_rtf1 = per_tick * ticks / s['sim_time_s'] if s['sim_time_s'] else math.nan
                 p = s['processes']
+                cpu = [1e3 * p.get(role, {}).get('cpu_s_steady', math.nan) / steady
+                       for role in ('agent', 'simulator', 'recorder', 'visualizer', 'runner')]
+                agent = p.get('agent', {'peak_mb_max': math.nan, 'peak_mb_mean': math.nan,
+                                        'count': 0})
                 rows.append([n, 'one per robot' if k == 1 else f'container K={k}',
                              s['real_time_factor'], 1e3 * wall / ticks, rec_s,
                              rec_s / ceiling if ceiling else math.nan,
                              at_rtf1 / ceiling if ceiling else math.nan,
-                             1e3 * p['agent']['cpu_s_steady'] / steady,
-                             1e3 * p.get('simulator', {}).get('cpu_s_steady', math.nan) /
-                             steady,
-                             1e3 * p['recorder']['cpu_s_steady'] / steady,
-                             1e3 * p.get('visualizer', {}).get('cpu_s_steady', math.nan) /
-                             steady,
-                             1e3 * p.get('runner', {}).get('cpu_s_steady', math.nan) / steady,
-                             p['agent']['peak_mb_max'],
-                             p['agent']['peak_mb_mean'] * p['agent']['count'] / n])
+                             *cpu,    # NaN for a role with no process alive at the end
+                             agent['peak_mb_max'], agent['peak_mb_mean'] * agent['count'] / n])
     text = write_table(out, 'system', ['N', 'mode', 'real_time_factor', 'wall_ms_per_tick',
                                        'receptions_per_s', 'of_ceiling',
                                        'at_rtf1_of_ceiling', 'agents_cpu_ms_tick',

@@ -20,6 +20,7 @@ from typing import IO, Any
 
 import yaml
 
+from coverage_agents.wire import decode_status_cell
 from coverage_sim.hosts import Placement, check_groups, describe, enter_netns
 from coverage_sim.scenario import Scenario
 
@@ -483,17 +484,8 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         print('\n[coverage] interrupted; stopping every process', file=sys.stderr)
         code = 130
     finally:
-        if watcher is not None:
-            if code == 0:
-                # Every live agent answers the last tick before anyone is stopped, so the bag
-                # holds each robot's answer to every tick.
-                watcher.wait_for_answers(int(watcher.sim.get('tick', -1)),
-                                         set(range(n)) - set(dropped) -
-                                         {int(i) for i in watcher.sim.get('dropped', [])},
-                                         FINAL_ANSWER_TIMEOUT)
-            watcher.close()
-        time.sleep(0.5)  # let the recorder take the last messages
-        # The runner's own CPU (its watcher takes the agents' status), beside its children's.
+        # CPU and memory first, while every process still runs: an agent whose odometry
+        # stopped exits after its timeout, and the wait below may be that long.
         usage_by_role['runner'] = {
             'cpu_s': runner_cpu(), 'peak_mb': [resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
                                                / 1024], 'robots': 0,
@@ -508,6 +500,20 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                     role['cpu_s_steady'] += usage[0] - warm[c.process.pid]
                 role['peak_mb'].append(usage[1])
                 role['robots'] += len(c.robots)
+        if watcher is not None:
+            if code == 0:
+                # Every live agent answers the last tick before anyone is stopped, so the bag
+                # holds each robot's answer to every tick.
+                last = int(watcher.sim.get('tick', -1))
+                silent = watcher.wait_for_answers(
+                    last, set(range(n)) - set(dropped) -
+                    {int(i) for i in watcher.sim.get('dropped', [])}, FINAL_ANSWER_TIMEOUT)
+                if silent:
+                    print(f'[coverage] robot(s) {sorted(silent)} did not answer tick {last} '
+                          f'within {FINAL_ANSWER_TIMEOUT:.0f} s', file=sys.stderr)
+                watcher.draw(last=True)     # the line of the end: every answer in
+            watcher.close()
+        time.sleep(0.5)  # let the recorder take the last messages
         agents = [c for c in run.children if c.role == 'agent']
         others = [c for c in run.children if c.role in ('simulator', 'visualizer', 'live')]
         run.stop(agents + others)
@@ -582,9 +588,10 @@ class ProgressWatcher:
         import rclpy
         from coverage_msgs.msg import CoverageStatus, SimStatus
         from rclpy.context import Context
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.experimental import EventsExecutor
 
         from coverage_agents.ros_common import (
+            RELIABLE,
             SIM_STATUS_TOPIC,
             STATUS_TOPIC,
             STREAM_LATCHED,
@@ -594,69 +601,60 @@ class ProgressWatcher:
         self.context = Context()
         rclpy.init(context=self.context, args=[])
         self.node = rclpy.create_node('coverage_runner', context=self.context)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        # The agents' status comes N times a tick: rclpy message objects and the
+        # SingleThreadedExecutor cost the runner 21 ms of CPU a tick at N = 100, as much as the
+        # recorder. Raw bytes with the three fields read (coverage_agents.wire) and the
+        # EventsExecutor, as the nodes have. (Reading only some of them is no way out: a
+        # reliable reader left untaken kept the samples of one agent process and refused the
+        # other's.)
+        self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.duration = scenario.duration
         self.errors: dict[int, float] = {}
         self.answered: dict[int, int] = {}     # robot -> newest tick its status describes
         self.sim: dict[str, Any] = {}
-        self.taken = 0
-        # The agents' status comes N times a tick, and taking each one cost the runner as
-        # much CPU as the recorder (21 ms a tick at N = 100). The runner needs only each
-        # robot's newest: for a progress line every PROGRESS_PERIOD and for the last tick's
-        # answers at the end. So its reader has its own node and executor, spun only then,
-        # and a KEEP_LAST history of 2 samples per robot, in which DDS replaces the oldest
-        # (a reader's full KEEP_LAST history holds no writer back).
-        self.status_node = rclpy.create_node('coverage_runner_status', context=self.context)
-        self.status_executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.status_executor.add_node(self.status_node)
-        self.status_node.create_subscription(
-            CoverageStatus, STATUS_TOPIC, self.on_status,
-            QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2 * max(1, scenario.n_robots),
-                       reliability=ReliabilityPolicy.RELIABLE))
+        self.node.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE,
+                                      raw=True)
         self.node.create_subscription(SimStatus, SIM_STATUS_TOPIC,
                                       lambda m: self.sim.update(status_dict(m)),
                                       STREAM_LATCHED)
         self.last_print = 0.0
         self.show = show
 
-    def on_status(self, msg: Any) -> None:
-        """Keep each robot's latest position error and tick."""
-        self.taken += 1
+    def on_status(self, data: bytes) -> None:
+        """Keep each robot's latest position error and tick (a malformed status is skipped:
+        the recorder keeps it and the analysis counts it).
+        """
+        msg = decode_status_cell(data)
+        if msg is None:
+            return
         self.errors[msg.robot_id] = msg.position_error
         self.answered[msg.robot_id] = max(msg.tick, self.answered.get(msg.robot_id, -1))
 
-    def take_statuses(self) -> int:
-        """Take every status the reader holds now (at most its depth); how many."""
-        before = self.taken
-        while True:
-            count = self.taken
-            self.status_executor.spin_once(timeout_sec=0.0)
-            if self.taken == count:
-                return self.taken - before
-
-    def wait_for_answers(self, tick: int, robots: set[int], timeout: float) -> bool:
+    def wait_for_answers(self, tick: int, robots: set[int], timeout: float) -> set[int]:
         """Spin until every robot of ``robots`` has reported ``tick`` (or ``timeout`` wall
-        seconds passed); True when they all did.
+        seconds passed); the robots that did not (empty when they all did).
         """
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self.take_statuses()
-            if all(self.answered.get(i, -1) >= tick for i in robots):
-                return True
-            self.status_executor.spin_once(timeout_sec=0.05)
-        return False
+        while True:
+            silent = {i for i in robots if self.answered.get(i, -1) < tick}
+            if not silent or time.monotonic() >= deadline:
+                return silent
+            self.executor.spin_once(timeout_sec=0.05)
 
     def poll(self, seconds: float) -> None:
         """Spin for ``seconds`` and redraw the progress line (at most every 0.5 s)."""
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
-        if not self.show or time.monotonic() - self.last_print < PROGRESS_PERIOD or \
-                not self.sim:
+        self.draw()
+
+    def draw(self, last: bool = False) -> None:
+        """Redraw the progress line: at most every PROGRESS_PERIOD, or now when ``last``."""
+        if not self.show or not self.sim or (
+                not last and time.monotonic() - self.last_print < PROGRESS_PERIOD):
             return
         self.last_print = time.monotonic()
-        self.take_statuses()
         t = float(self.sim.get('t', 0.0))
         frac = min(1.0, t / self.duration) if self.duration > 0 else 0.0
         bar = '#' * int(30 * frac) + '-' * (30 - int(30 * frac))
@@ -674,7 +672,5 @@ class ProgressWatcher:
         if self.show and sys.stdout.isatty():
             print()
         self.executor.shutdown()
-        self.status_executor.shutdown()
         self.node.destroy_node()
-        self.status_node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)

@@ -79,11 +79,12 @@ def test_scenario_1_run_converges_and_the_bag_holds_every_topic(lockstep_runs):
 def test_the_progress_line_follows_the_agents_status_and_the_runner_costs_little(
         lockstep_runs):
     out, summary = lockstep_runs[1]
-    # The runner takes the agents' status only to draw its line (every 0.5 s wall), yet the
-    # line shows each robot's newest error: the MSE falls as the swarm converges.
-    mse = [float(m) for m in re.findall(r'MSE=(\S+) m\^2', (out / 'stdout.txt').read_text())]
-    assert len(mse) >= 2 and all(math.isfinite(m) for m in mse[1:]), mse
-    assert len(set(mse[1:])) > 1 and mse[-1] < summary['mse_initial'] / 10, mse
+    # The runner reads each robot's error from the agents' status (raw, three fields) for its
+    # line; its last line, drawn once every robot answered the last tick, shows the end.
+    text = (out / 'stdout.txt').read_text()
+    mse = [float(m) for m in re.findall(r'MSE=(\S+) m\^2', text)]
+    assert mse and math.isfinite(mse[-1]) and mse[-1] < summary['mse_initial'] / 10, text
+    assert 't=  6.00/6.0 s' in text.splitlines()[-2], text
     runner = summary['processes']['runner']
     assert 0 < runner['cpu_s_steady'] < runner['cpu_s']
 

@@ -179,6 +179,7 @@ def test_encoded_coverage_status_is_rclpys(seed):
     reference = deserialize_message(serialize_message(m), CoverageStatus)
     assert cell.polygon == [(p.x, p.y) for p in reference.cell.points]
     assert cell.centroid == fields['centroid']
+    assert (cell.tick, cell.position_error) == (reference.tick, reference.position_error)
 
 
 def test_stamps_split_as_rclpy_time():
