@@ -78,21 +78,27 @@ def test_foreign_and_absurd_samples_leave_every_result_as_without_them(tmp_path)
     res = coverage(['run', S1, '--out', str(clean), *RUN], private_domain())
     assert res.returncode == 0, res.stdout + res.stderr
 
-    dirty = tmp_path / 'dirty'
-    domain = private_domain()
-    intruder = Intruder(domain)    # first: it must have discovered the run by tick 0
-    proc = subprocess.Popen([str(executable('coverage')), 'run', S1, '--out', str(dirty), *RUN],
-                            env=ros_env(domain), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        intruder.run_beside(proc)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        intruder.close()
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err
-    assert intruder.sent > 10    # a lockstep run of 5 robots takes about 1 s of wall time
+    # The intruder acts once it hears the run's odometry, and a lockstep run of 5 robots ticks
+    # for about 1 s of wall time: on a loaded machine its reader may match only after the
+    # end. That run tells nothing, so it is made again (at most three runs in all).
+    for attempt in range(3):
+        dirty = tmp_path / f'dirty{attempt}'
+        domain = private_domain()
+        intruder = Intruder(domain)    # first: it must have discovered the run by tick 0
+        proc = subprocess.Popen([str(executable('coverage')), 'run', S1, '--out', str(dirty),
+                                 *RUN], env=ros_env(domain), stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            intruder.run_beside(proc)
+            _, err = proc.communicate(timeout=60)
+        finally:
+            intruder.close()
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.returncode == 0, err
+        if intruder.sent > 10:
+            break
+    assert intruder.sent > 10, 'the intruder never heard the run in three runs'
     a, b = (json.loads((d / 'summary.json').read_text()) for d in (clean, dirty))
     assert b['dropped_robots'] == [] and 'exited' not in err        # no agent died
     # The swarm moved exactly as without the intruder (lockstep is deterministic) ...
