@@ -109,7 +109,7 @@ def test_reproduce_report_has_every_case_and_its_figures(tmp_path):
     body = readme.read_text()
     assert README_BEGIN in body and README_END in body and '| s3_bimodal |' in body
     assert (tmp_path / 'docs' / 's3_bimodal_panels.png').is_file()
-    reproduce(tmp_path / 'rep', seeds=1, engine='reference',
+    reproduce(tmp_path / 'rep', seeds=1, engine='reference', cases=CASES[:1],
               overrides=['duration=1', 'robots.count=4'], readme=readme)
     assert readme.read_text().count(README_BEGIN) == 1   # rewritten, not appended
 
