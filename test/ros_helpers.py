@@ -49,14 +49,18 @@ def coverage(args: list[str], domain: int, timeout: float = 300.0) -> subprocess
                           capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
-def coverage_run(tmp_path: Path, name: str, scenario: str, *args: str) -> tuple[Path, dict]:
+def coverage_run(tmp_path: Path, name: str, scenario: str, *args: str,
+                 progress: bool = False) -> tuple[Path, dict]:
     """``coverage run SCENARIO --out tmp_path/name ARGS`` that must succeed; its output
-    directory and summary.
+    directory and summary. ``progress``: with its progress lines, kept in stdout.txt of the
+    output directory.
     """
     out = tmp_path / name
-    res = coverage(['run', scenario, '--out', str(out), '--no-progress', *args],
-                   private_domain())
+    res = coverage(['run', scenario, '--out', str(out), *([] if progress else ['--no-progress']),
+                    *args], private_domain())
     assert res.returncode == 0, res.stdout + res.stderr
+    if progress:
+        (out / 'stdout.txt').write_text(res.stdout)
     return out, json.loads((out / 'summary.json').read_text())
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import re
 
@@ -28,12 +27,7 @@ def lockstep_runs(tmp_path_factory):
     """Two equal runs; the second shows its progress lines (in stdout.txt of its output)."""
     tmp = tmp_path_factory.mktemp('lockstep')
     args = ['--seed', '3', '--set', 'robots.count=5', '--duration', '6']
-    first = run(tmp, 'run0', S1, *args)
-    out = tmp / 'run1'
-    res = coverage(['run', S1, '--out', str(out), *args], private_domain())
-    assert res.returncode == 0, res.stdout + res.stderr
-    (out / 'stdout.txt').write_text(res.stdout)
-    return [first, (out, json.loads((out / 'summary.json').read_text()))]
+    return [run(tmp, 'run0', S1, *args), run(tmp, 'run1', S1, *args, progress=True)]
 
 
 def test_lockstep_run_reproduces_the_reference_simulation(lockstep_runs):
