@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import signal
 import subprocess
 import sys
@@ -253,12 +252,6 @@ def process_usage(pid: int) -> tuple[float, float] | None:
     return cpu, peak
 
 
-def runner_cpu() -> float:
-    """CPU seconds of this process (the runner) so far, user and system."""
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
-
-
 def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
             watcher: bool = True) -> dict[str, Path]:
     """Create the run directory with scenario.yaml and the parameter files (``watcher``:
@@ -425,9 +418,9 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             watcher.poll(0.2)
             sim_t = float(watcher.sim.get('t', -1.0))
             if warm is None and sim_t >= warm_t:
-                warm = {c.process.pid: u[0] for c in run.children
-                        if (u := process_usage(c.process.pid)) is not None}
-                warm[os.getpid()] = runner_cpu()
+                # The runner's own CPU too (its watcher takes the agents' status).
+                warm = {pid: u[0] for pid in [os.getpid(), *(c.process.pid for c in run.children)]
+                        if (u := process_usage(pid)) is not None}
                 warm_sim = (int(watcher.sim['tick']), float(watcher.sim.get('cpu_s', 0.0)))
             while pending and sim_t >= pending[0].t:
                 fault = pending.pop(0)
@@ -486,10 +479,11 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     finally:
         # CPU and memory first, while every process still runs: an agent whose odometry
         # stopped exits after its timeout, and the wait below may be that long.
-        usage_by_role['runner'] = {
-            'cpu_s': runner_cpu(), 'peak_mb': [resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-                                               / 1024], 'robots': 0,
-            'cpu_s_steady': runner_cpu() - warm[os.getpid()] if warm is not None else 0.0}
+        own = process_usage(os.getpid())
+        if own is not None:
+            usage_by_role['runner'] = {'cpu_s': own[0], 'peak_mb': [own[1]], 'robots': 0,
+                                       'cpu_s_steady': own[0] - warm[os.getpid()]
+                                       if warm is not None else 0.0}
         for c in run.children:
             usage = process_usage(c.process.pid) if c.process.poll() is None else None
             if usage is not None:
@@ -643,7 +637,9 @@ class ProgressWatcher:
             self.executor.spin_once(timeout_sec=0.05)
 
     def poll(self, seconds: float) -> None:
-        """Spin for ``seconds`` and redraw the progress line (at most every 0.5 s)."""
+        """Spin for ``seconds`` and redraw the progress line (at most every
+        PROGRESS_PERIOD).
+        """
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
