@@ -191,7 +191,11 @@ class CoverageAgent(Node):
               else (WheelTorques, COMMAND_TOPICS['torque'])), RELIABLE)
         self.state_pub = self.create_publisher(AgentState, AGENT_STATES_TOPIC,
                                               STREAM_LATCHED)
-        self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, RELIABLE)
+        # Latched: a reader whose match reaches this writer only after the run (a lockstep
+        # run of 5 robots may be over in 0.7 s wall) still gets the last STREAM_DEPTH statuses;
+        # volatile, coverage run's watcher heard nothing from 1 to 4 of 5 robots in 5 of 14
+        # such runs and waited 10 s for their answer to the last tick.
+        self.status_pub = self.create_publisher(CoverageStatus, STATUS_TOPIC, STREAM_LATCHED)
         # Raw subscriptions: the two messages of every tick are decoded by coverage_agents.wire
         # (a few us) instead of rclpy building message objects (43 us and 270 us).
         self.create_subscription(Odometry, 'odom', self.on_odom, RELIABLE, raw=True)

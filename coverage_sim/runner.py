@@ -399,6 +399,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     warm_t = min(WARMUP_S, 0.25 * scenario.duration)
     warm: dict[int, float] | None = None
     warm_sim: tuple[int, float] = (0, 0.0)
+    silent: set[int] = set()    # live robots whose answer to the last tick never came
     try:
         # The runner's own node first, so it has discovered the graph by the first tick.
         if placement is not None:   # the runner is the operator's console, beside the sim
@@ -542,6 +543,8 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
                    'bag_closed': bag_closed,
                    'recorder_exit_code': recorders[0].process.returncode if recorders else None,
                    'robots_per_process': robots_per_process,
+                   # live robots whose status for the last tick the runner never heard
+                   'silent_at_end': sorted(silent),
                    'hosts': describe(placement) if placement is not None else None,
                    # CPU seconds and peak RSS [MB] per role, of the processes alive at the end;
                    # cpu_s_steady: over the last steady_ticks ticks (start-up excluded).
@@ -585,7 +588,6 @@ class ProgressWatcher:
         from rclpy.experimental import EventsExecutor
 
         from coverage_agents.ros_common import (
-            RELIABLE,
             SIM_STATUS_TOPIC,
             STATUS_TOPIC,
             STREAM_LATCHED,
@@ -607,8 +609,10 @@ class ProgressWatcher:
         self.errors: dict[int, float] = {}
         self.answered: dict[int, int] = {}     # robot -> newest tick its status describes
         self.sim: dict[str, Any] = {}
-        self.node.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE,
-                                      raw=True)
+        # Transient local, as the agents' status writers: the answers to the last tick reach
+        # this reader even when a writer matches it only after the run (a fast lockstep run).
+        self.node.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status,
+                                      STREAM_LATCHED, raw=True)
         self.node.create_subscription(SimStatus, SIM_STATUS_TOPIC,
                                       lambda m: self.sim.update(status_dict(m)),
                                       STREAM_LATCHED)

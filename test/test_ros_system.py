@@ -79,6 +79,10 @@ def test_the_progress_line_follows_the_agents_status_and_the_runner_costs_little
     mse = [float(m) for m in re.findall(r'MSE=(\S+) m\^2', text)]
     assert mse and math.isfinite(mse[-1]) and mse[-1] < summary['mse_initial'] / 10, text
     assert 't=  6.00/6.0 s' in text.splitlines()[-2], text
+    # Both runs are over in about 1 s wall: an agent's status writer may match the runner's
+    # reader only after that, and then only a latched status still reaches it (volatile, the
+    # runner heard nothing from some robots in a third of such runs and waited 10 s).
+    assert [s['silent_at_end'] for _, s in lockstep_runs] == [[], []]
     runner = summary['processes']['runner']
     assert 0 < runner['cpu_s_steady'] < runner['cpu_s']
 

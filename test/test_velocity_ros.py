@@ -58,6 +58,7 @@ def test_a_velocity_team_in_lockstep_converges_and_is_the_reference(tmp_path):
     counts = summary['messages']['/robot_0/cmd_vel']   # one answer per published tick
     assert counts['received'] == counts['expected'] == 121
     assert '/robot_0/wheel_torques' not in summary['messages']
+    assert summary['silent_at_end'] == []     # the runner heard every robot's last answer
 
 
 def test_scenario_3_on_velocity_robots_has_no_collision_in_both_modes(tmp_path):
