@@ -122,7 +122,7 @@ def _params(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         print(f'coverage: --out {out} exists and is not empty', file=sys.stderr)
         return 2
-    from coverage_sim.hosts import HostsError, check_groups, load_hosts
+    from coverage_sim.hosts import LOCALHOST_PROFILE, HostsError, check_groups, load_hosts
     from coverage_sim.runner import agent_groups, node_commands, prepare
     k = args.robots_per_process
     n = scenario.n_robots
@@ -140,7 +140,9 @@ def _params(args: argparse.Namespace) -> int:
         'nonholonomic_coverage'
     lines = [f'# {scenario.name}: {n} robots, {scenario.mode}; every process with the same '
              f'ROS_DOMAIN_ID; start the simulator last (it waits for the others)']
-    groups = [('', 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST', commands)]
+    # coverage run's profile of localhost runs (HEARTBEAT period; the run works without it)
+    groups = [('', f'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
+                   f'FASTDDS_DEFAULT_PROFILES_FILE={LOCALHOST_PROFILE}', commands)]
     if placement is not None:
         groups = []
         for host in placement.hosts:

@@ -76,9 +76,24 @@ PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
+    {writer}
   </profiles>
 </dds>
 """
+#: The Fast DDS profile of coverage run's processes on localhost discovery (up to 32 of them;
+#: localhost_many.xml beside it beyond). Its <data_writer> element, which every host's profile
+#: carries too, makes reliable writers send a HEARTBEAT every 0.1 s, not 3 s: the simulator's
+#: wait for its readers' acknowledgements after its last tick went from 0-3 s to 0.03-0.05 s
+#: (N = 20), and a lost sample is repaired as soon.
+LOCALHOST_PROFILE = Path(__file__).resolve().parents[1] / 'config' / 'fastdds' / 'localhost.xml'
+
+
+def writer_element() -> str:
+    """The ``<data_writer>`` element of config/fastdds/localhost.xml, as written there."""
+    text = LOCALHOST_PROFILE.read_text()
+    start = text.index('<data_writer profile_name=')
+    end = text.index('</data_writer>') + len('</data_writer>')
+    return text[start:end]
 
 
 class HostsError(ValueError):
@@ -130,7 +145,7 @@ class Placement:
                      f'\n        <interfaceWhiteList>\n          <address>{host.address}'
                      f'</address>\n        </interfaceWhiteList>')
         profile.write_text(PROFILE.format(
-            host=host.name, whitelist=whitelist,
+            host=host.name, whitelist=whitelist, writer=writer_element(),
             bound='every interface' if host.address is None else f'bound to {host.address}'))
         env = dict(base)
         for key in ('ROS_DISCOVERY_SERVER', 'ROS_SUPER_CLIENT', 'ROS_STATIC_PEERS'):

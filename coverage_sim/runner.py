@@ -20,7 +20,13 @@ from typing import IO, Any
 import yaml
 
 from coverage_agents.wire import decode_status_cell
-from coverage_sim.hosts import Placement, check_groups, describe, enter_netns
+from coverage_sim.hosts import (
+    LOCALHOST_PROFILE,
+    Placement,
+    check_groups,
+    describe,
+    enter_netns,
+)
 from coverage_sim.scenario import Scenario
 
 AGENT_MODULE = 'coverage_agents.agent_node'
@@ -40,7 +46,7 @@ LOCALHOST_PARTICIPANTS = 32
 PUBLICATION_MODE = {'lockstep': 'SYNCHRONOUS', 'realtime': 'ASYNCHRONOUS'}
 #: config/fastdds/localhost_many.xml: localhost discovery of up to this many processes.
 MANY_PARTICIPANTS = 100
-MANY_PROFILE = Path(__file__).resolve().parents[1] / 'config' / 'fastdds' / 'localhost_many.xml'
+MANY_PROFILE = LOCALHOST_PROFILE.with_name('localhost_many.xml')
 #: Wall seconds the recorder gets to close its bag after SIGINT before it is killed: closing
 #: writes the MCAP index and metadata.yaml, a second or two even on a loaded machine.
 RECORDER_CLOSE_TIMEOUT = 120.0
@@ -80,8 +86,9 @@ def run_environment(domain_id: int | None = None, participants: int = 0,
     """The environment of the run's processes: a private domain, localhost discovery, the
     publication mode that suits the run's ``mode`` (PUBLICATION_MODE).
 
-    More than LOCALHOST_PARTICIPANTS processes (``participants``) on localhost discovery get
-    the Fast DDS profile config/fastdds/localhost_many.xml instead, which finds up to
+    Localhost discovery gets the Fast DDS profile config/fastdds/localhost.xml (unless the
+    user's environment names one); more than LOCALHOST_PARTICIPANTS processes
+    (``participants``) get config/fastdds/localhost_many.xml instead, which finds up to
     MANY_PARTICIPANTS on this host; beyond, ValueError says which --robots-per-process fits.
     """
     env = dict(os.environ)
@@ -103,6 +110,10 @@ def run_environment(domain_id: int | None = None, participants: int = 0,
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'   # rmw keeps the profile's
         env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(MANY_PROFILE)
         env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(MANY_PROFILE)
+    elif env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and not (
+            env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE')):
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(LOCALHOST_PROFILE)
+        env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(LOCALHOST_PROFILE)
     return env
 
 

@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from coverage_sim.analysis import bag_messages, read_bag
-from coverage_sim.hosts import HostsError, load_hosts
+from coverage_sim.hosts import HostsError, load_hosts, writer_element
 from ros_helpers import ROOT, coverage, executable, private_domain, ros_env
 from virtual_lan import Capture, VirtualLan
 
@@ -49,6 +49,7 @@ def test_a_valid_hosts_file_places_every_process(tmp_path):
     profile = Path(env['FASTDDS_DEFAULT_PROFILES_FILE']).read_text()
     assert '<type>UDPv4</type>' in profile and 'SHM' not in profile
     assert '<address>198.18.0.1</address>' in profile
+    assert writer_element() in profile     # the HEARTBEAT period of the localhost runs
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
     assert env['ROS_DOMAIN_ID'] == '61'
 

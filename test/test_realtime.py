@@ -7,6 +7,8 @@ import json
 import math
 import re
 import subprocess
+import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +26,7 @@ from coverage_sim.analysis import bag_messages, read_bag
 from coverage_sim.bagtypes import coverage_typestore
 from coverage_sim.sim_status import status_dict
 from ros_helpers import (
+    PYTHON,
     ROOT,
     GraphNode,
     coverage,
@@ -162,6 +165,49 @@ def test_lockstep_publishes_synchronously_real_time_not_unless_the_user_says_so(
         'ASYNCHRONOUS'
     monkeypatch.setenv('RMW_FASTRTPS_PUBLICATION_MODE', 'ASYNCHRONOUS')
     assert run_environment(1)['RMW_FASTRTPS_PUBLICATION_MODE'] == 'ASYNCHRONOUS'
+
+
+PROBE = ('import rclpy; from std_msgs.msg import String; rclpy.init(); '
+         "n = rclpy.create_node('probe'); n.create_publisher(String, 'probe', 10); "
+         'n.destroy_node(); rclpy.shutdown()')
+
+
+def fastdds_errors(profile: Path) -> str:
+    """What Fast DDS' XML parser says of ``profile`` in a process that loads it and creates a
+    writer (nothing when Fast DDS takes it as it is).
+    """
+    env = ros_env(private_domain())
+    env['FASTRTPS_DEFAULT_PROFILES_FILE'] = env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(profile)
+    res = subprocess.run([PYTHON, '-c', PROBE], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    return '\n'.join(line for line in (res.stdout + res.stderr).splitlines()
+                     if 'XMLPARSER' in line)
+
+
+def test_every_run_s_writers_heartbeat_every_tenth_of_a_second(monkeypatch, tmp_path):
+    # With Fast DDS' 3 s HEARTBEAT period the simulator's wait for its readers to
+    # acknowledge its last tick took up to 3 s in every run.
+    from coverage_sim.hosts import LOCALHOST_PROFILE, writer_element
+    from coverage_sim.runner import MANY_PROFILE, run_environment
+    for key in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+        monkeypatch.delenv(key, raising=False)
+    assert run_environment(1)['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(LOCALHOST_PROFILE)
+    assert run_environment(1, participants=37)['FASTRTPS_DEFAULT_PROFILES_FILE'] == \
+        str(MANY_PROFILE)
+    monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '/opt/mine.xml')   # the user's wins
+    assert run_environment(1)['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/opt/mine.xml'
+    period = ET.fromstring(writer_element()).find('times/heartbeatPeriod')
+    assert period is not None
+    assert (int(period.findtext('sec', '')), int(period.findtext('nanosec', ''))) == \
+        (0, 100_000_000)
+    assert writer_element() in MANY_PROFILE.read_text()
+    # Fast DDS itself takes both files; it reports an element it does not know.
+    assert fastdds_errors(LOCALHOST_PROFILE) == ''
+    assert fastdds_errors(MANY_PROFILE) == ''
+    broken = tmp_path / 'broken.xml'
+    broken.write_text(LOCALHOST_PROFILE.read_text().replace('heartbeatPeriod', 'heartbeat'))
+    assert 'heartbeat' in fastdds_errors(broken)
 
 
 def test_more_processes_than_localhost_discovery_finds_run_with_the_profile(tmp_path):

@@ -46,5 +46,14 @@
         </builtin>
       </rtps>
     </participant>
+    <!-- as in localhost.xml: a HEARTBEAT every 0.1 s while a sample is unacknowledged -->
+    <data_writer profile_name="coverage_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>100000000</nanosec>
+        </heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
