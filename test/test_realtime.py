@@ -187,7 +187,8 @@ def fastdds_errors(profile: Path) -> str:
 
 def test_every_run_s_writers_heartbeat_every_tenth_of_a_second(monkeypatch, tmp_path):
     # With Fast DDS' 3 s HEARTBEAT period the simulator's wait for its readers to
-    # acknowledge its last tick took up to 3 s in every run.
+    # acknowledge its last tick took up to 3 s in every run; with its 3 s announcements, the
+    # simulator often waited 1-2 s to discover the runner's node.
     from coverage_sim.hosts import LOCALHOST_PROFILE, writer_element
     from coverage_sim.runner import MANY_PROFILE, run_environment
     for key in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
@@ -202,6 +203,13 @@ def test_every_run_s_writers_heartbeat_every_tenth_of_a_second(monkeypatch, tmp_
     assert (int(period.findtext('sec', '')), int(period.findtext('nanosec', ''))) == \
         (0, 100_000_000)
     assert writer_element() in MANY_PROFILE.read_text()
+    # A starting participant announces itself for 6 s, while the run's processes start.
+    ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    burst = ET.parse(LOCALHOST_PROFILE).find(
+        'f:profiles/f:participant/f:rtps/f:builtin/f:discovery_config/f:initialAnnouncements', ns)
+    assert burst is not None
+    assert (burst.findtext('f:count', '', ns), burst.findtext('f:period/f:nanosec', '', ns)) == \
+        ('30', '200000000')
     # Fast DDS itself takes both files; it reports an element it does not know.
     assert fastdds_errors(LOCALHOST_PROFILE) == ''
     assert fastdds_errors(MANY_PROFILE) == ''
