@@ -77,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
                           'one-process reference simulation (same trajectories, faster)')
     rep.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                      help='override a field in every case, e.g. --set duration=10')
+    rep.add_argument('--jobs', type=int, default=1, metavar='J',
+                     help='cases at once, each in its own process (reference engine only; '
+                          'e.g. the number of cores)')
     rep.add_argument('--case', action='append', choices=CASES,
                      help='only these cases (default: all; s3_*_barrier: the barrier mode)')
     rep.add_argument('--readme', help='also rewrite the generated section of this README')
@@ -229,6 +232,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.seeds < 1:
             print('coverage: --seeds must be >= 1', file=sys.stderr)
             return 2
+        if args.jobs < 1 or (args.jobs > 1 and args.engine != 'reference'):
+            print('coverage: --jobs must be >= 1, and above 1 only with --engine reference '
+                  '(a ROS run uses every core)', file=sys.stderr)
+            return 2
         try:
             for case in args.case or CASES:  # validate every case before running any
                 load_scenario(Path(__file__).resolve().parents[1] / 'config' / 'scenarios' /
@@ -238,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         reproduce(Path(args.out), args.seeds, args.engine, args.set,
                   tuple(args.case or CASES), readme=Path(args.readme) if args.readme else None,
-                  reuse=args.reuse, video=args.video)
+                  reuse=args.reuse, video=args.video, jobs=args.jobs)
         return 0
     if args.command == 'simulate':
         from coverage_sim.reference import simulate

@@ -120,6 +120,29 @@ def run_case(name: str, scenarios_dir: Path, out: Path, seeds: int, engine: str,
                       h_increases=h_inc, worst_final_error=worst)
 
 
+def run_cases(cases: tuple[str, ...], scenarios_dir: Path, out: Path, seeds: int, engine: str,
+              overrides: list[str], reuse: bool = False, figures: bool = True,
+              video: bool = False, jobs: int = 1) -> list[CaseResult]:
+    """:func:`run_case` for each of ``cases``, in that order. ``jobs`` > 1 (reference engine
+    only: a ROS run already uses every core) runs that many cases at once, each in a fresh
+    process (spawned, never forked from one that may hold a DDS participant); the results
+    are the same as one at a time.
+    """
+    if jobs > 1 and engine != 'reference':
+        raise ValueError('jobs > 1 needs the reference engine (a ROS run uses every core)')
+    for name in cases:
+        print(f'[coverage reproduce] {name}: {seeds} seed(s), engine {engine}', flush=True)
+    args = [(name, scenarios_dir, out, seeds, engine, overrides, reuse, figures, video)
+            for name in cases]
+    if jobs <= 1 or len(cases) <= 1:
+        return [run_case(*a) for a in args]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max_workers=min(jobs, len(cases)),
+                             mp_context=multiprocessing.get_context('spawn')) as pool:
+        return list(pool.map(run_case, *zip(*args, strict=True)))
+
+
 def _same_run(run_dir: Path, scenario: Scenario) -> bool:
     """True when run_dir holds a finished run of exactly this resolved scenario."""
     import yaml
@@ -282,18 +305,16 @@ def claims(results: list[CaseResult]) -> str:
 def reproduce(out: Path, seeds: int = 1, engine: str = 'ros',
               overrides: list[str] | None = None, cases: tuple[str, ...] = CASES,
               scenarios_dir: Path | None = None, readme: Path | None = None,
-              reuse: bool = False, video: bool = False) -> Path:
+              reuse: bool = False, video: bool = False, jobs: int = 1) -> Path:
     """Run the cases, write out/report.md (and report.html); returns the report path.
-    ``video``: an animation of seed 1 of each case in out/<case>/figures.
+    ``video``: an animation of seed 1 of each case in out/<case>/figures. ``jobs``: cases at
+    once (reference engine; see :func:`run_cases`).
     """
     scenarios_dir = scenarios_dir or Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
     out.mkdir(parents=True, exist_ok=True)
     overrides = list(overrides or [])
-    results = []
-    for name in cases:
-        print(f'[coverage reproduce] {name}: {seeds} seed(s), engine {engine}', flush=True)
-        results.append(run_case(name, scenarios_dir, out, seeds, engine, overrides,
-                                reuse=reuse, video=video))
+    results = run_cases(cases, scenarios_dir, out, seeds, engine, overrides, reuse=reuse,
+                        video=video, jobs=jobs)
     command = (f'coverage reproduce --out {out} --seeds {seeds} --engine {engine}' +
                ''.join(f' --set {o}' for o in overrides))
     body = ["# Reproduction of the paper's Sect. 5\n",

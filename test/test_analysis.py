@@ -94,7 +94,7 @@ def test_reproduce_report_has_every_case_and_its_figures(tmp_path):
     readme = tmp_path / 'README.md'
     readme.write_text('# project\n\nintro\n')
     report = reproduce(tmp_path / 'rep', seeds=2, engine='reference',
-                       overrides=['duration=1', 'robots.count=4'], readme=readme)
+                       overrides=['duration=1', 'robots.count=4'], readme=readme, jobs=2)
     text = report.read_text()
     for case in CASES:
         assert f'| {case} |' in text
@@ -112,6 +112,8 @@ def test_reproduce_report_has_every_case_and_its_figures(tmp_path):
     reproduce(tmp_path / 'rep', seeds=1, engine='reference', cases=CASES[:1],
               overrides=['duration=1', 'robots.count=4'], readme=readme)
     assert readme.read_text().count(README_BEGIN) == 1   # rewritten, not appended
+    with pytest.raises(ValueError, match='reference engine'):
+        reproduce(tmp_path / 'ros', engine='ros', jobs=2)
 
 
 def test_the_readme_shows_the_generated_figure_and_table():
@@ -128,9 +130,10 @@ def test_the_readme_reproduction_section_is_what_the_code_gives_today(tmp_path):
     """The README's generated numbers, regenerated with the reference engine (it gives the
     lockstep graph's trajectories); run `coverage reproduce --readme README.md` after a
     change that moves them."""
-    from coverage_sim.reproduce import readme_numbers, readme_section, run_case
-    results = [run_case(name, ROOT / 'config' / 'scenarios', tmp_path, 1, 'reference', [],
-                        figures=False) for name in CASES]
+    from coverage_sim.reproduce import readme_numbers, readme_section, run_cases
+    # Two cases at a time (pure Python, one core each): 23 s -> about 13 s on two cores.
+    results = run_cases(CASES, ROOT / 'config' / 'scenarios', tmp_path, 1, 'reference', [],
+                        figures=False, jobs=2)
     fresh = readme_numbers(readme_section(results, 'coverage reproduce'))
     current = readme_numbers((ROOT / 'README.md').read_text())
     assert current == fresh, '\n'.join(

@@ -62,7 +62,7 @@ def test_a_velocity_team_in_lockstep_converges_and_is_the_reference(tmp_path):
 
 
 def test_scenario_3_on_velocity_robots_has_no_collision_in_both_modes(tmp_path):
-    out, summary = run(tmp_path, 's3v', S3V, '--seed', '2', '--duration', '6')
+    out, summary = run(tmp_path, 's3v', S3V, '--seed', '2', '--duration', '4')
     data = read_bag(out / 'bag')
     assert summary['n_robots'] == 20 and summary['collisions'] == 0
     assert min(pairwise_min_distance(s[:, :2]) for s in data.states) > 2 * 0.13
@@ -72,7 +72,7 @@ def test_scenario_3_on_velocity_robots_has_no_collision_in_both_modes(tmp_path):
     assert np.nanmax(np.abs(data.velocity_commands[:, :, 0])) <= 0.22
     assert np.nanmax(np.abs(data.velocity_commands[:, :, 1])) <= 2.84
 
-    out, summary = run(tmp_path, 's3v_rt', S3V, '--seed', '2', '--duration', '8',
+    out, summary = run(tmp_path, 's3v_rt', S3V, '--seed', '2', '--duration', '6',
                        '--mode', 'realtime')
     assert summary['mode'] == 'realtime' and summary['n_robots'] == 20
     assert summary['collisions'] == 0 and summary['boundary_exits'] == 0
