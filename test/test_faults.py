@@ -45,15 +45,16 @@ def first_dropped_tick(data, robot):
 
 @pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
 def test_a_killed_agent_is_dropped_and_the_rest_converge_without_it(tmp_path, mode):
-    out, res = run(tmp_path, mode, '--duration', '12', '--mode', mode,
+    # Real time: with N - 1 robots the MSE stays below 1e-4 from t = 4.1 s on (seed 4).
+    out, res = run(tmp_path, mode, '--duration', '8', '--mode', mode,
                    '--fault', 'kill:robot_2@2')
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['dropped_robots'] == [2]
     assert 'robot_2 exited' in res.stderr
     data = read_bag(out)
-    assert data.t[-1] == 12.0                        # the simulator never deadlocked
+    assert data.t[-1] == 8.0                         # the simulator never deadlocked
     if mode == 'lockstep':
-        assert len(data.t) == 241
+        assert len(data.t) == 161
     k = first_dropped_tick(data, 2)
     assert 2.0 <= data.t[k] <= 5.0                   # dropped within its timeout
     # The dead robot stays where it stopped.
@@ -168,7 +169,8 @@ def test_sigterm_to_the_recorder_loses_nothing(tmp_path):
 
 
 def test_twenty_percent_state_loss_in_realtime_still_converges(tmp_path):
-    out, _ = run(tmp_path, 'loss', '--duration', '12', '--mode', 'realtime',
+    # below 1e-4 from t = 2.6 s on (seed 4, drop seed 1)
+    out, _ = run(tmp_path, 'loss', '--duration', '8', '--mode', 'realtime',
                  '--set', 'network.drop_probability=0.2', '--set', 'network.seed=1')
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['mse_final'] < 1e-4
