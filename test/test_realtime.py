@@ -50,7 +50,7 @@ def sim_statuses(run_dir):
 
 def test_a_frozen_agent_s_robot_is_stopped_and_the_swarm_stays_sound(tmp_path):
     out = tmp_path / 'frozen'
-    res = coverage(['run', S1, '--out', str(out), *RT, '--duration', '10',
+    res = coverage(['run', S1, '--out', str(out), *RT, '--duration', '8',
                     '--fault', 'stop:robot_2@3', '--fault', 'cont:robot_2@4'], private_domain())
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / 'summary.json').read_text())
