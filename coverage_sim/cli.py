@@ -143,9 +143,10 @@ def _params(args: argparse.Namespace) -> int:
         'nonholonomic_coverage'
     lines = [f'# {scenario.name}: {n} robots, {scenario.mode}; every process with the same '
              f'ROS_DOMAIN_ID; start the simulator last (it waits for the others)']
-    # coverage run's profile of localhost runs (HEARTBEAT period; the run works without it)
+    # coverage run's profile of localhost runs (HEARTBEAT period, announcements; the run works
+    # without it). Fast DDS 2.14 (Jazzy) reads FASTRTPS_DEFAULT_PROFILES_FILE, not FASTDDS_.
     groups = [('', f'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
-                   f'FASTDDS_DEFAULT_PROFILES_FILE={LOCALHOST_PROFILE}', commands)]
+                   f'FASTRTPS_DEFAULT_PROFILES_FILE={LOCALHOST_PROFILE}', commands)]
     if placement is not None:
         groups = []
         for host in placement.hosts:

@@ -25,6 +25,9 @@ def test_nodes_started_from_coverage_params_record_what_coverage_run_records(tmp
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     assert lines == (hand / 'commands.txt').read_text().splitlines()
+    # coverage run's profile, under the name Fast DDS 2.14 reads (FASTDDS_ it ignores)
+    profile = ROOT / 'config' / 'fastdds' / 'localhost.xml'
+    assert f'FASTRTPS_DEFAULT_PROFILES_FILE={profile}' in res.stdout
     ros2 = [line for line in lines if line.startswith('ros2 run nonholonomic_coverage ')]
     direct = [shlex.split(line) for line in lines if line.startswith(str(ROOT / 'install'))]
     assert [c.split()[3] for c in ros2] == ['recorder', 'agent', 'agent', 'agent', 'simulator']
