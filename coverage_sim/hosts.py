@@ -33,6 +33,7 @@ naming the field.
 from __future__ import annotations
 
 import ctypes
+import functools
 import ipaddress
 import json
 import os
@@ -88,6 +89,14 @@ PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 LOCALHOST_PROFILE = Path(__file__).resolve().parents[1] / 'config' / 'fastdds' / 'localhost.xml'
 
 
+def use_profile(env: dict[str, str], profile: Path) -> None:
+    """Make ``profile`` the Fast DDS profile of the processes started with ``env`` (under both
+    names: Fast DDS 2.14 reads FASTRTPS_DEFAULT_PROFILES_FILE, 3.x FASTDDS_).
+    """
+    env['FASTRTPS_DEFAULT_PROFILES_FILE'] = env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(profile)
+
+
+@functools.cache
 def writer_element() -> str:
     """The ``<data_writer>`` element of config/fastdds/localhost.xml, as written there."""
     text = LOCALHOST_PROFILE.read_text()
@@ -151,8 +160,7 @@ class Placement:
         for key in ('ROS_DISCOVERY_SERVER', 'ROS_SUPER_CLIENT', 'ROS_STATIC_PEERS'):
             env.pop(key, None)
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'   # rmw keeps the profile's
-        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
-        env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(profile)
+        use_profile(env, profile)
         if self.server is not None and role != 'discovery':
             env['ROS_DISCOVERY_SERVER'] = f'{self.server[0].address}:{self.server[1]}'
             if role in SUPER_CLIENTS:

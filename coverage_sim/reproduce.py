@@ -130,12 +130,17 @@ def run_cases(cases: tuple[str, ...], scenarios_dir: Path, out: Path, seeds: int
     """
     if jobs > 1 and engine != 'reference':
         raise ValueError('jobs > 1 needs the reference engine (a ROS run uses every core)')
-    for name in cases:
+
+    def started(name: str) -> str:
         print(f'[coverage reproduce] {name}: {seeds} seed(s), engine {engine}', flush=True)
+        return name
+
     args = [(name, scenarios_dir, out, seeds, engine, overrides, reuse, figures, video)
             for name in cases]
-    if jobs <= 1 or len(cases) <= 1:
-        return [run_case(*a) for a in args]
+    if jobs <= 1 or len(cases) <= 1:   # each case's line as it starts
+        return [run_case(started(a[0]), *a[1:]) for a in args]
+    for name in cases:                 # every line at once: the pool starts them all
+        started(name)
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
     with ProcessPoolExecutor(max_workers=min(jobs, len(cases)),

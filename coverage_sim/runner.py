@@ -26,6 +26,7 @@ from coverage_sim.hosts import (
     check_groups,
     describe,
     enter_netns,
+    use_profile,
 )
 from coverage_sim.scenario import Scenario
 
@@ -108,12 +109,10 @@ def run_environment(domain_id: int | None = None, participants: int = 0,
                 f'{MANY_PARTICIPANTS} on one host: use --robots-per-process '
                 f'{-(-(participants - 3) // (MANY_PARTICIPANTS - 3))} or more')
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'   # rmw keeps the profile's
-        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(MANY_PROFILE)
-        env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(MANY_PROFILE)
+        use_profile(env, MANY_PROFILE)
     elif env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and not (
             env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE')):
-        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(LOCALHOST_PROFILE)
-        env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(LOCALHOST_PROFILE)
+        use_profile(env, LOCALHOST_PROFILE)
     return env
 
 

@@ -176,8 +176,9 @@ def fastdds_errors(profile: Path) -> str:
     """What Fast DDS' XML parser says of ``profile`` in a process that loads it and creates a
     writer (nothing when Fast DDS takes it as it is).
     """
+    from coverage_sim.hosts import use_profile
     env = ros_env(private_domain())
-    env['FASTRTPS_DEFAULT_PROFILES_FILE'] = env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(profile)
+    use_profile(env, profile)
     res = subprocess.run([PYTHON, '-c', PROBE], env=env, capture_output=True, text=True,
                          timeout=60)
     assert res.returncode == 0, res.stderr
