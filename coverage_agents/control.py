@@ -125,15 +125,15 @@ class Repulsion:
         return self.hxx * ux * ux + 2.0 * self.hxy * ux * uy + self.hyy * uy * uy
 
 
-def _pair(d2: float, ux: float, uy: float, radius: float, repulsion_radius: float,
-          gradient_max: float) -> Repulsion:
+def _terms(d2: float, ux: float, uy: float, radius: float, repulsion_radius: float,
+           gradient_max: float) -> tuple[float, float, float, float, float, float] | None:
     """One term of V_a at squared distance d2 along the unit vector u (from the other to this
-    robot): gradient, Hessian, count (see :func:`repulsion`).
+    robot): (gx, gy, hxx, hxy, hyy, V), or None beyond R_r (see :func:`repulsion`).
     """
     four_r2 = 4.0 * radius * radius
     rr2 = repulsion_radius * repulsion_radius
     if d2 >= rr2:
-        return Repulsion()
+        return None
     if d2 > four_r2:
         # V = g(s)^2, s = d^2, g = (s - R_r^2) / (s - 4r^2) < 0: grad V = 4 g g' (p_i - p_j)
         # (the paper's formula), Hess V = 4 g g' I + 8 (g'^2 + g g'') (p_i - p_j)(p_i - p_j)^T.
@@ -147,10 +147,69 @@ def _pair(d2: float, ux: float, uy: float, radius: float, repulsion_radius: floa
             iso = 4.0 * g * g1
             rad = 8.0 * (g1 * g1 + g * g2) * d2
             # dV/dp_i points toward j (4 g g' < 0): the robot descends it, away.
-            return Repulsion(-magnitude * ux, -magnitude * uy, iso + rad * ux * ux,
-                             rad * ux * uy, iso + rad * uy * uy, 1, g * g)
-        return Repulsion(-gradient_max * ux, -gradient_max * uy, count=1, value=g * g)
-    return Repulsion(-gradient_max * ux, -gradient_max * uy, count=1, value=math.inf)
+            return (-magnitude * ux, -magnitude * uy, iso + rad * ux * ux, rad * ux * uy,
+                    iso + rad * uy * uy, g * g)
+        return -gradient_max * ux, -gradient_max * uy, 0.0, 0.0, 0.0, g * g
+    return -gradient_max * ux, -gradient_max * uy, 0.0, 0.0, 0.0, math.inf
+
+
+def _pair(d2: float, ux: float, uy: float, radius: float, repulsion_radius: float,
+          gradient_max: float) -> Repulsion:
+    """One term of V_a at squared distance d2 along the unit vector u (from the other to this
+    robot): gradient, Hessian, count (see :func:`repulsion`).
+    """
+    t = _terms(d2, ux, uy, radius, repulsion_radius, gradient_max)
+    return Repulsion() if t is None else Repulsion(t[0], t[1], t[2], t[3], t[4], 1, t[5])
+
+
+def _sum(terms: list[tuple[float, float, float, float, float, float]]) -> Repulsion:
+    """The terms summed in their order, as Repulsion() + _pair(...) + ... adds them (a term
+    beyond R_r adds zeros, which change no sum that starts at +0.0: left out).
+    """
+    gx = gy = hxx = hxy = hyy = value = 0.0
+    for t in terms:
+        gx += t[0]
+        gy += t[1]
+        hxx += t[2]
+        hxy += t[3]
+        hyy += t[4]
+        value += t[5]
+    return Repulsion(gx, gy, hxx, hxy, hyy, len(terms), value)
+
+
+def _robot_terms(px: float, py: float, others: Sequence[tuple[float, float]],
+                 ids: Sequence[int], own_id: int, radius: float, repulsion_radius: float,
+                 gradient_max: float) -> list[tuple[float, float, float, float, float, float]]:
+    """The terms of the ``others`` (x, y as floats) within R_r of (px, py), in their order."""
+    rr2 = repulsion_radius * repulsion_radius
+    out = []
+    for k, (qx, qy) in enumerate(others):
+        dx, dy = px - qx, py - qy
+        d2 = dx * dx + dy * dy
+        if d2 >= rr2:
+            continue
+        d = math.sqrt(d2)
+        ux, uy = (dx / d, dy / d) if d > 0.0 else separation_direction(own_id, ids[k])
+        t = _terms(d2, ux, uy, radius, repulsion_radius, gradient_max)
+        if t is not None:
+            out.append(t)
+    return out
+
+
+def _wall_terms(position: Sequence[float], domain: ConvexDomain, radius: float,
+                repulsion_radius: float, gradient_max: float
+                ) -> list[tuple[float, float, float, float, float, float]]:
+    """The terms of the domain's edges within reach (see :func:`wall_repulsion`)."""
+    rr2 = repulsion_radius * repulsion_radius
+    out = []
+    for e, nx, ny in domain.edge_distances(position):
+        d2 = 4.0 * e * e if e > 0.0 else 0.0
+        if d2 >= rr2:
+            continue
+        t = _terms(d2, nx, ny, radius, repulsion_radius, gradient_max)
+        if t is not None:
+            out.append(t)
+    return out
 
 
 def repulsion(position: Sequence[float], others: Sequence[Sequence[float]],
@@ -165,18 +224,10 @@ def repulsion(position: Sequence[float], others: Sequence[Sequence[float]],
     still pushed apart: never zero, never a division by zero). Robots at the very same point
     are pushed apart along a direction fixed by their ids.
     """
-    px, py = float(position[0]), float(position[1])
-    total = Repulsion()
     ids = list(other_ids) if other_ids is not None else list(range(1, len(others) + 1))
-    for k, q in enumerate(others):
-        dx, dy = px - float(q[0]), py - float(q[1])
-        d2 = dx * dx + dy * dy
-        if d2 >= repulsion_radius * repulsion_radius:
-            continue
-        d = math.sqrt(d2)
-        ux, uy = (dx / d, dy / d) if d > 0.0 else separation_direction(own_id, ids[k])
-        total = total + _pair(d2, ux, uy, radius, repulsion_radius, gradient_max)
-    return total
+    xy = [(float(q[0]), float(q[1])) for q in others]
+    return _sum(_robot_terms(float(position[0]), float(position[1]), xy, ids, own_id, radius,
+                             repulsion_radius, gradient_max))
 
 
 def repulsion_gradient(position: Sequence[float], others: Sequence[Sequence[float]],
@@ -196,11 +247,7 @@ def wall_repulsion(position: Sequence[float], domain: ConvexDomain, radius: floa
     contact (2e = 2r) is the body touching the edge and the repulsion starts at e = R_r / 2.
     A centre on or outside an edge's line gets the saturated push along its inward normal.
     """
-    total = Repulsion()
-    for e, nx, ny in domain.edge_distances(position):
-        d2 = 4.0 * e * e if e > 0.0 else 0.0
-        total = total + _pair(d2, nx, ny, radius, repulsion_radius, gradient_max)
-    return total
+    return _sum(_wall_terms(position, domain, radius, repulsion_radius, gradient_max))
 
 
 #: Newton steps of the implicit step end below this step length [m] (far below any motion),
@@ -258,13 +305,18 @@ def implicit_repulsion(position: Sequence[float], target: Sequence[float],
     px, py = float(position[0]), float(position[1])
     ex, ey = px - float(target[0]), py - float(target[1])
     c = k_v * dt
+    xy = [(float(q[0]), float(q[1])) for q in others]
+    ids = list(other_ids) if other_ids is not None else list(range(1, len(others) + 1))
 
     def field(dx: float, dy: float) -> Repulsion:
-        rep = repulsion((px + 2.0 * dx, py + 2.0 * dy), others, radius, repulsion_radius,
-                        gradient_max, own_id, other_ids)
+        # repulsion(p + 2 delta) + wall_repulsion(p + delta), added as those two sums are
+        rep = _sum(_robot_terms(px + 2.0 * dx, py + 2.0 * dy, xy, ids, own_id, radius,
+                                repulsion_radius, gradient_max))
         if domain is not None:
-            rep = rep + wall_repulsion((px + dx, py + dy), domain, radius, repulsion_radius,
-                                       gradient_max)
+            walls = _wall_terms((px + dx, py + dy), domain, radius, repulsion_radius,
+                                gradient_max)
+            if walls:
+                rep = rep + _sum(walls)
         return rep
 
     def objective(dx: float, dy: float, rep: Repulsion) -> float:

@@ -6,6 +6,7 @@ not repeated). Plain tuples keep the clipping of small polygons fast in pure Pyt
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -123,15 +124,19 @@ class ConvexDomain:
         edge's line, > 0 on the inner side; the inward unit normal nx, ny).
         """
         x, y = float(point[0]), float(point[1])
+        return [((x - ax) * nx + (y - ay) * ny, nx, ny) for ax, ay, nx, ny in self._edge_lines]
+
+    @functools.cached_property
+    def _edge_lines(self) -> tuple[tuple[float, float, float, float], ...]:
+        """Per edge k: its first vertex and its inward unit normal (ax, ay, nx, ny)."""
         n = len(self.vertices)
         out = []
         for k in range(n):
             ax, ay = self.vertices[k]
             bx, by = self.vertices[(k + 1) % n]
             length = math.hypot(bx - ax, by - ay)
-            nx, ny = -(by - ay) / length, (bx - ax) / length
-            out.append(((x - ax) * nx + (y - ay) * ny, nx, ny))
-        return out
+            out.append((ax, ay, -(by - ay) / length, (bx - ax) / length))
+        return tuple(out)
 
     def project(self, point: Sequence[float]) -> Point:
         """The point of the domain nearest to ``point`` (itself when inside)."""

@@ -57,6 +57,34 @@ def test_an_edge_repels_like_the_mirror_image_of_the_robot():
     assert outside.gx == -GMAX and math.isinf(outside.value)
 
 
+def test_the_sums_of_V_a_are_the_pair_terms_added_in_order_bit_for_bit():
+    # repulsion and wall_repulsion add floats as Repulsion() + _pair(...) + ... does (the
+    # definition); the lockstep runs' bit-identity with the reference rests on the order.
+    from coverage_agents.control import Repulsion, _pair
+    from coverage_agents.geometry import separation_direction
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        p = tuple(float(c) for c in rng.uniform(-0.1, 2.1, 2))
+        others = [(p[0] + float(a), p[1] + float(b))
+                  for a, b in rng.normal(0.0, 0.2, (rng.integers(0, 6), 2))]
+        if trial % 10 == 0:
+            others.append(p)                                 # the very same point
+        if trial % 7 == 0 and others:
+            others.append((p[0] + 2 * R, p[1]))              # in contact
+        ids = list(range(1, len(others) + 1))
+        want = Repulsion()
+        for k, q in enumerate(others):
+            dx, dy = p[0] - q[0], p[1] - q[1]
+            d = math.sqrt(dx * dx + dy * dy)
+            u = (dx / d, dy / d) if d > 0 else separation_direction(0, ids[k])
+            want = want + _pair(dx * dx + dy * dy, *u, R, RR, GMAX)
+        assert repulsion(p, others, R, RR, GMAX) == want
+        walls = Repulsion()
+        for e, nx, ny in SQUARE.edge_distances(p):
+            walls = walls + _pair(4.0 * e * e if e > 0.0 else 0.0, nx, ny, R, RR, GMAX)
+        assert wall_repulsion(p, SQUARE, R, RR, GMAX) == walls
+
+
 @pytest.mark.parametrize('position', [(1.0, 1.0), (1.05, 1.1), (0.17, 1.0)])
 def test_the_implicit_term_solves_its_step_and_tends_to_the_explicit_gradient(position):
     target, others = (0.9, 1.2), [(1.0 + 0.30, 1.0), (1.0, 1.0 - 0.31)]
