@@ -25,6 +25,7 @@ from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
     CLOCK_READER,
     CLOCK_TOPIC,
+    NEWEST_QOS,
     NO_SIM_TIME,
     STATES_QOS,
     declare,
@@ -63,8 +64,10 @@ class AgentContainer(Node):
                 agent.table = self.table
         self.frame_id, self.bounds = first.config.frame_id, first.config.bounds
         self.team_max = first.team_max
-        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS,
-                                 raw=True)
+        # One reader for all: reliable when any hosted agent asks for it.
+        reliable = any(a.states_qos is STATES_QOS for a in self.agents)
+        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state,
+                                 STATES_QOS if reliable else NEWEST_QOS, raw=True)
         self.create_subscription(Clock, CLOCK_TOPIC, self.on_clock, CLOCK_READER, raw=True)
         self.get_logger().info(f'hosting robots {list(ids)}' +
                                ('' if self.shared else ' (each checks every state itself)'))

@@ -41,7 +41,7 @@ from coverage_agents.ros_common import (
     FIRST_TICK_TIMEOUT,
     NO_SIM_TIME,
     RELIABLE,
-    STATES_QOS,
+    STATE_READERS,
     STATUS_TOPIC,
     STREAM_LATCHED,
     declare,
@@ -79,6 +79,10 @@ EXTRA_PARAMETERS = {
     'state_delay': (0.0, 'Fault injection: wall seconds a received neighbour state is held '
                          'before it is used, >= 0.'),
     'fault_seed': (0, 'Seed of the random drops (combined with robot_id).'),
+    'state_reliability': ('reliable', 'QoS of the reader of /coverage/agent_states: reliable '
+                                      '(every state, and the latest at once on a restart; '
+                                      'lockstep needs it) or best_effort (the newest only, no '
+                                      'acknowledgements: cheaper in real time).'),
 }
 
 
@@ -162,6 +166,10 @@ class CoverageAgent(Node):
                              f'{self.drop_probability}')
         if not (math.isfinite(self.delay) and self.delay >= 0.0):
             raise ValueError(f'state_delay must be >= 0, got {self.delay}')
+        if extra['state_reliability'] not in STATE_READERS:
+            raise ValueError(f'state_reliability must be one of {sorted(STATE_READERS)}, got '
+                             f'{extra["state_reliability"]!r}')
+        self.states_qos = STATE_READERS[extra['state_reliability']]
         self.rng = random.Random(int(extra['fault_seed']) * 1_000_003 + self.robot_id)
         self.delayed: collections.deque[tuple[float, RobotState]] = collections.deque()
         self.dropped_states = 0
@@ -202,7 +210,7 @@ class CoverageAgent(Node):
         self.clock_now = 0.0   # newest /clock [s, sim time]; 0: none heard (a real robot)
         if subscribe_states:
             self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state_data,
-                                     STATES_QOS, raw=True)
+                                     self.states_qos, raw=True)
             self.create_subscription(ClockMsg, CLOCK_TOPIC, self.on_clock_data, CLOCK_READER,
                                      raw=True)
         # Wall-clock timers, few wake-ups: every idle wake-up of an rclpy executor costs

@@ -57,9 +57,22 @@ CLOCK_READER = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 #: TimeSource would also receive every /clock and build a message object of it (a tenth of
 #: an agent's Python time per tick at N = 20) for a ROS clock the node does not use.
 NO_SIM_TIME = Parameter('use_sim_time', value=False)
+#: A reader of every state (the recorder, a lockstep agent): reliable, and a late joiner
+#: (a restarted agent) gets each robot's latest at once. Deep enough for a tick of 1000 robots.
 STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: A reader that needs only the newest state (or status) of each robot (a real-time agent,
+#: the visualizer): best effort, as sensor data. A lost state is replaced by the robot's next one
+#: a period later (its age is checked against the staleness bound), where a repair would come
+#: late anyway; and no reader acknowledges: with reliable readers, each state a robot sends
+#: made every other agent answer with an ACKNACK, which its writer then processed (at N = 20
+#: in real time that cost 17 % of the agents' CPU).
+NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+#: The values of an agent's ``state_reliability`` parameter and the reader QoS of each.
+STATE_READERS = {'reliable': STATES_QOS, 'best_effort': NEWEST_QOS}
 
 
 def to_time(seconds: float) -> Time:

@@ -279,6 +279,7 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
                   else 0.0,
                   'state_drop_probability': scenario.network['drop_probability'],
                   'state_delay': scenario.network['delay'],
+                  'state_reliability': 'reliable' if mode == 'lockstep' else 'best_effort',
                   'fault_seed': int(scenario.network['seed'])})
     for key, value in agent.items():
         if isinstance(value, list):

@@ -23,8 +23,8 @@ from coverage_agents.config import AGENT_PARAMETERS, agent_config
 from coverage_agents.ros_common import (
     AGENT_STATES_TOPIC,
     MARKERS_TOPIC,
+    NEWEST_QOS,
     RELIABLE,
-    STATES_QOS,
     STATUS_TOPIC,
     declare,
     run_node,
@@ -76,9 +76,11 @@ class Visualizer(Node):
         self.pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, RELIABLE)
         # Raw: decoded by coverage_agents.wire, a few us instead of rclpy's message objects
         # (40 messages per tick at N = 20, most of which are never drawn at 10 Hz).
-        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, STATES_QOS,
+        # Best effort: a drawing needs the newest state and cell of each robot, and the
+        # agents' writers need not wait for a display's acknowledgements.
+        self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, NEWEST_QOS,
                                  raw=True)
-        self.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, RELIABLE,
+        self.create_subscription(CoverageStatus, STATUS_TOPIC, self.on_status, NEWEST_QOS,
                                  raw=True)
         self.create_timer(1.0 / rate, self.on_timer)
         self.get_logger().info(f'markers on {MARKERS_TOPIC} at {rate} Hz in frame '

@@ -156,6 +156,47 @@ def test_a_robots_own_echoes_are_no_duplicate_but_an_impostor_is(tmp_path, per_p
     assert math.isfinite(json.loads((out / 'summary.json').read_text())['mse_final'])
 
 
+def state_readers(graph: GraphNode) -> dict[str, str]:
+    """Node namespace/name -> reliability of its reader of /coverage/agent_states."""
+    return {f'{i.node_namespace.rstrip("/")}/{i.node_name}': i.qos_profile.reliability.name
+            for i in graph.node.get_subscriptions_info_by_topic('/coverage/agent_states')}
+
+
+def test_real_time_agents_read_the_states_best_effort_lockstep_ones_reliably(tmp_path):
+    domain = private_domain()
+    procs = [start_node('agent', tmp_path / f'agent_{i}.log', domain, '-r',
+                        f'__ns:=/robot_{i}', '-p', f'robot_id:={i}',
+                        *(['-p', f'state_reliability:={value}'] if value else []))
+             for i, value in enumerate(['best_effort', 'reliable', None])]
+    graph = GraphNode(domain, 'qos_probe')
+    want = {'/robot_0/agent': 'BEST_EFFORT', '/robot_1/agent': 'RELIABLE',
+            '/robot_2/agent': 'RELIABLE'}     # the default: what lockstep needs
+    try:
+        assert graph.wait_for(lambda: state_readers(graph) == want, 30.0), state_readers(graph)
+    finally:
+        graph.close()
+        for proc in procs:
+            stop(proc)
+    bad = subprocess.run([str(executable('agent')), '--ros-args', '-p',
+                          'state_reliability:=sometimes'], env=ros_env(domain),
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2
+    assert 'state_reliability' in bad.stderr and 'sometimes' in bad.stderr
+
+
+@pytest.mark.parametrize('mode, reliability', [('lockstep', 'reliable'),
+                                               ('realtime', 'best_effort')])
+def test_coverage_run_gives_its_agents_the_state_reliability_of_its_mode(tmp_path, mode,
+                                                                       reliability):
+    import yaml
+
+    from coverage_sim.runner import prepare
+    from coverage_sim.scenario import load_scenario
+    files = prepare(load_scenario(Path(S1)), tmp_path / 'run', mode)
+    params = yaml.safe_load(files['agents'].read_text())['/**']['ros__parameters']
+    assert params['state_reliability'] == reliability
+
+
 def test_lockstep_publishes_synchronously_real_time_not_unless_the_user_says_so(
         monkeypatch):
     from coverage_sim.runner import run_environment
