@@ -86,6 +86,10 @@ EXTRA_PARAMETERS = {
 }
 
 
+#: Read once, when the node's endpoints are made: a change at run time would do nothing.
+EXTRA_READ_ONLY = {'expected_robots', 'state_reliability'}
+
+
 class NeighbourTable:
     """What an agent knows of the other robots: the newest kept state of each, its control
     tick, and the newest odometry stamp of the agents using the table (one agent, or all of
@@ -147,7 +151,7 @@ class CoverageAgent(Node):
             super().__init__('agent', namespace=namespace, parameter_overrides=overrides)
         params = {name: declare(self, name, default, text, name in READ_ONLY)
                   for name, (default, text) in AGENT_PARAMETERS.items()}
-        extra = {name: declare(self, name, default, text)
+        extra = {name: declare(self, name, default, text, name in EXTRA_READ_ONLY)
                  for name, (default, text) in EXTRA_PARAMETERS.items()}
         self.config = agent_config(params)  # ValueError names the bad parameter
         self.core = AgentCore(self.config)

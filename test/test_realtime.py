@@ -173,6 +173,16 @@ def test_real_time_agents_read_the_states_best_effort_lockstep_ones_reliably(tmp
             '/robot_2/agent': 'RELIABLE'}     # the default: what lockstep needs
     try:
         assert graph.wait_for(lambda: state_readers(graph) == want, 30.0), state_readers(graph)
+        # Read-only: the reader is made once.
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        client = graph.node.create_client(SetParameters, '/robot_0/agent/set_parameters')
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(SetParameters.Request(parameters=[Parameter(
+            name='state_reliability', value=ParameterValue(
+                type=ParameterType.PARAMETER_STRING, string_value='reliable'))]))
+        assert graph.wait_for(future.done, 10.0)
+        assert not future.result().results[0].successful
     finally:
         graph.close()
         for proc in procs:
