@@ -24,7 +24,7 @@ from coverage_agents.control import (
 )
 from coverage_agents.geometry import Cell, Point, voronoi_cell
 from coverage_agents.integration import CellMoments, cell_moments, cells_moments
-from coverage_agents.validation import state_problem
+from coverage_agents.validation import StateBounds, state_problem
 
 #: A step longer than this many control periods after the previous one does not
 #: difference the commands across the gap (the finite-difference memory is reset).
@@ -113,19 +113,18 @@ class AgentCore:
         have (:func:`state_problem`), not older than the staleness bound, predicted to ``now``
         (:meth:`RobotState.predicted`), within the communication range.
         """
-        cfg = self.config
-        out = []
-        for s in others:
-            if s.robot_id == own.robot_id or not math.isfinite(s.stamp) or \
-                    now - s.stamp > cfg.staleness or \
-                    state_problem(cfg.bounds, s.x, s.y, s.theta, s.v, s.w, s.radius):
-                continue
-            s = s.predicted(now)
-            if math.hypot(s.x - own.x, s.y - own.y) > cfg.comm_range:
-                continue
-            out.append(s)
-        out.sort(key=lambda s: s.robot_id)
-        return out
+        return self._in_range(own, admissible(self.config, others, now))
+
+    def _in_range(self, own: RobotState, admitted: Sequence[RobotState]) -> list[RobotState]:
+        """Of the :func:`admissible` states, those of the other robots within range of
+        ``own``, in their order.
+        """
+        reach = self.config.comm_range
+        own_id, x, y = own.robot_id, own.x, own.y
+        if reach == math.inf:
+            return [s for s in admitted if s.robot_id != own_id]
+        return [s for s in admitted
+                if s.robot_id != own_id and math.hypot(s.x - x, s.y - y) <= reach]
 
     def step(self, own: RobotState, others: Sequence[RobotState],
              now: float | None = None, dt: float | None = None) -> StepResult:
@@ -144,11 +143,13 @@ class AgentCore:
         """
         return step_together([(self, own, others, now, dt)])[0]
 
-    def _cell(self, own: RobotState, others: Sequence[RobotState],
-              now: float) -> tuple[list[RobotState], Cell]:
-        """The first part of a step: the neighbours it uses and its Voronoi cell."""
+    def _cell(self, own: RobotState, admitted: Sequence[RobotState]
+              ) -> tuple[list[RobotState], Cell]:
+        """The first part of a step: the neighbours it uses (of the :func:`admissible`
+        states) and its Voronoi cell.
+        """
         cfg = self.config
-        neighbours = self.visible(own, others, now)
+        neighbours = self._in_range(own, admitted)
         cell = voronoi_cell((own.x, own.y), [(s.x, s.y) for s in neighbours], cfg.domain,
                             robot_id=own.robot_id,
                             neighbour_ids=[s.robot_id for s in neighbours],
@@ -277,6 +278,21 @@ class AgentCore:
             braking=reason)
 
 
+def admissible(config: AgentConfig, others: Sequence[RobotState],
+               now: float) -> list[RobotState]:
+    """The states of ``others`` a robot may use at ``now``: finite stamps, not older than
+    the staleness bound, states a robot can have (:func:`state_problem`), predicted to
+    ``now`` (:meth:`RobotState.predicted`); sorted by robot id (stably). Which of them a
+    robot uses is :meth:`AgentCore.visible`'s business (not its own, within range).
+    """
+    bounds, staleness = config.bounds, config.staleness
+    out = [s.predicted(now) for s in others
+           if math.isfinite(s.stamp) and not now - s.stamp > staleness and
+           not state_problem(bounds, s.x, s.y, s.theta, s.v, s.w, s.radius)]
+    out.sort(key=lambda s: s.robot_id)
+    return out
+
+
 #: One robot's step, as :func:`step_together` takes it: (its core, its own state, the
 #: neighbour states it has, the time of the step or None, the measured interval or None).
 StepJob = tuple[AgentCore, RobotState, Sequence[RobotState], float | None, float | None]
@@ -293,14 +309,22 @@ def step_together(jobs: Sequence[StepJob]) -> list[StepResult]:
     """
     results: list[StepResult | None] = [None] * len(jobs)
     started: list[tuple[int, list[RobotState], Cell, float]] = []
+    # Robots that step on the same list of states at the same time under the same checks
+    # (a container's agents, the reference's robots) share its checked, predicted copy.
+    shared: dict[tuple[int, float, StateBounds, float], list[RobotState]] = {}
     for i, (core, own, others, now, _) in enumerate(jobs):
         start = time.perf_counter()
         problem = state_problem(core.config.bounds, own.x, own.y, own.theta, own.v, own.w)
         if problem:
             results[i] = core.brake(own, f'own state: {problem}', start)
             continue
+        at = own.stamp if now is None else now
+        key = (id(others), at, core.config.bounds, core.config.staleness)
+        admitted = shared.get(key)
+        if admitted is None:
+            admitted = shared[key] = admissible(core.config, others, at)
         try:
-            neighbours, cell = core._cell(own, others, own.stamp if now is None else now)
+            neighbours, cell = core._cell(own, admitted)
         except (ArithmeticError, ValueError) as exc:
             results[i] = core.brake(own, f'control step failed: {exc!r}', start)
             continue

@@ -102,6 +102,7 @@ class NeighbourTable:
         self.rate = control_rate
         self.horizon = 10.0 * staleness   # [s] ahead of the newest odometry: the future
         self.newest_odometry = -math.inf
+        self._snapshot: list[RobotState] | None = None
 
     def from_future(self, stamp: float) -> bool:
         """True when a state stamped ``stamp`` lies further ahead of the newest odometry than
@@ -119,7 +120,16 @@ class NeighbourTable:
         tick = tick_of(state.stamp, self.rate)
         self.states[state.robot_id] = state
         self.ticks[state.robot_id] = tick
+        self._snapshot = None
         return tick
+
+    def snapshot(self) -> list[RobotState]:
+        """The kept states as a list: the same list until the next :meth:`keep`, so the agents
+        of a container that step on it together share its checks (:func:`step_together`).
+        """
+        if self._snapshot is None:
+            self._snapshot = list(self.states.values())
+        return self._snapshot
 
 
 def neighbour_state(msg: StateFields) -> RobotState:
@@ -483,7 +493,7 @@ class CoverageAgent(Node):
                                           f'odometry; covering without them until they are '
                                           f'heard')
             self.team_heard = True
-        return ((self.core, own, list(self.table.states.values()), own.stamp,
+        return ((self.core, own, self.table.snapshot(), own.stamp,
                  interval if math.isfinite(interval) else None), tick, interval)
 
     def finish_step(self, own: RobotState, tick: int, interval: float,

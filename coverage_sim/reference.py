@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from coverage_agents.agent_core import AgentCore, RobotState
+from coverage_agents.agent_core import AgentCore, RobotState, step_together
 from coverage_agents.ros_math import observed_yaw
 from coverage_sim.metrics import ContactCounter, coverage_frame
 from coverage_sim.plant import Plant
@@ -82,8 +82,11 @@ def simulate(scenario: Scenario, ticks: int | None = None, metrics_every: int = 
         robots = [RobotState(i, float(s[i, 0]), float(s[i, 1]), observed_yaw(float(s[i, 2])),
                              float(s[i, 3]), float(s[i, 4]), radius=scenario.radius, stamp=t)
                   for i in range(n)]
-        for i, agent in enumerate(agents):
-            res = agent.step(robots[i], robots, t)
+        # All robots' steps in one call, each bit for bit its step alone (step_together):
+        # the cells integrated in one pass, the states checked once.
+        steps = step_together([(agent, robots[i], robots, t, None)
+                               for i, agent in enumerate(agents)])
+        for i, res in enumerate(steps):
             torques[k, i] = (res.tau_right, res.tau_left)
             commands[k, i] = (res.command.v, res.command.w)
         if velocity:

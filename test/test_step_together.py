@@ -59,3 +59,22 @@ def test_a_robot_that_cannot_step_brakes_alone_and_the_others_cover():
         if i != 2:
             assert r.braking == ''
             assert same(r, AgentCore(config).step(states[i], states, 1.0, 0.05))
+
+
+def test_robots_sharing_one_list_of_states_share_its_checks_and_each_is_as_alone():
+    # One list (a container's table, the reference's team): old states to predict, a stale
+    # one, one no robot can have; cores whose staleness and range differ must not share.
+    states = team(5, 10)
+    states[1] = dataclasses.replace(states[1], stamp=0.9)        # 0.1 s old: predicted
+    states[4] = dataclasses.replace(states[4], stamp=-5.0)       # stale for everyone
+    states[7] = dataclasses.replace(states[7], v=1e6)            # absurd
+    configs = [agent_config({**BIMODAL, **extra}) for extra in (
+        {}, {'staleness': 0.05}, {'comm_range': 0.6}, {'avoidance': 'potential'})]
+    jobs = [(AgentCore(configs[i % len(configs)]), s, states, 1.0, 0.05)
+            for i, s in enumerate(states) if i != 7]
+    alone = [AgentCore(core.config).step(own, list(others), now, dt)
+             for core, own, others, now, dt in jobs]
+    together = step_together(jobs)
+    assert all(same(a, b) for a, b in zip(alone, together))
+    assert len({r.neighbour_count for r in together}) > 1   # range, staleness told apart
+    assert together[0].neighbour_count == 7   # 9 others but the stale and the absurd one
