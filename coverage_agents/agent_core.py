@@ -22,7 +22,7 @@ from coverage_agents.control import (
     kinematic_law,
     velocity_reference,
 )
-from coverage_agents.geometry import Cell, Point, voronoi_cell
+from coverage_agents.geometry import Cell, Point, Polygon, voronoi_cell
 from coverage_agents.integration import CellMoments, cell_moments, cells_moments
 from coverage_agents.validation import StateBounds, state_problem
 
@@ -101,6 +101,21 @@ class AgentCore:
         self.config = config
         self._previous: tuple[float, float, float] | None = None  # v_d, w_d, theta_d
         self._holding = False   # standing within the goal tolerance
+        # The last cell integrated and its integrals: a swarm at rest has the same cells tick
+        # after tick (positions that stop changing are bit-identical), and the integrals are
+        # most of a step (a pure function of the cell under this core's density and method).
+        self._last_cell: tuple[Polygon, Point, CellMoments] | None = None
+
+    def known_moments(self, cell: Cell) -> CellMoments | None:
+        """The integrals of ``cell`` if it is the last cell this core integrated, else None."""
+        last = self._last_cell
+        if last is not None and last[1] == cell.generator and last[0] == cell.polygon:
+            return last[2]
+        return None
+
+    def remember_moments(self, cell: Cell, moments: CellMoments) -> None:
+        """Keep ``moments``, the integrals of ``cell``, for :meth:`known_moments`."""
+        self._last_cell = (cell.polygon, cell.generator, moments)
 
     def reset(self) -> None:
         """Forget the finite-difference memory (after a restart or a long gap)."""
@@ -330,9 +345,17 @@ def step_together(jobs: Sequence[StepJob]) -> list[StepResult]:
             continue
         started.append((i, neighbours, cell, time.perf_counter() - start))
     start = time.perf_counter()
-    moments = _moments_together([(jobs[i][0].config, cell) for i, _, cell, _ in started])
+    moments: list[CellMoments | ArithmeticError | ValueError | None] = [
+        jobs[i][0].known_moments(cell) for i, _, cell, _ in started]
+    todo = [k for k, m in enumerate(moments) if m is None]
+    for k, fresh in zip(todo, _moments_together([(jobs[started[k][0]][0].config,
+                                                   started[k][2]) for k in todo]), strict=True):
+        moments[k] = fresh
+        if isinstance(fresh, CellMoments):
+            jobs[started[k][0]][0].remember_moments(started[k][2], fresh)
     share = (time.perf_counter() - start) / max(1, len(started))
-    for (i, neighbours, cell, spent), got in zip(started, moments, strict=True):
+    done = [m for m in moments if m is not None]   # every one by now
+    for (i, neighbours, cell, spent), got in zip(started, done, strict=True):
         core, own, _, _, dt = jobs[i]
         try:
             if isinstance(got, Exception):

@@ -78,3 +78,19 @@ def test_robots_sharing_one_list_of_states_share_its_checks_and_each_is_as_alone
     assert all(same(a, b) for a, b in zip(alone, together))
     assert len({r.neighbour_count for r in together}) > 1   # range, staleness told apart
     assert together[0].neighbour_count == 7   # 9 others but the stale and the absurd one
+
+
+def test_a_cell_integrated_last_tick_is_not_integrated_again_and_nothing_else_is_reused():
+    states = [dataclasses.replace(s, v=0.0, w=0.0) for s in team(6, 8)]   # at rest
+    config = agent_config({**BIMODAL, 'avoidance': 'potential'})
+    core = AgentCore(config)
+    first = core.step(states[0], states, 1.0, 0.05)
+    assert core.known_moments(first.cell) == first.moments
+    again = core.step(states[0], states, 1.05, 0.05)        # the swarm at rest: the same cell
+    assert again.cell == first.cell and again.moments is first.moments
+    moved = [states[0], dataclasses.replace(states[1], x=states[1].x + 1e-9), *states[2:]]
+    after = core.step(states[0], moved, 1.1, 0.05)           # one neighbour moved a nanometre
+    fresh = AgentCore(config).step(states[0], moved, 1.1, 0.05)
+    assert after.cell != first.cell and after.moments is not first.moments
+    assert after.moments == fresh.moments
+    assert core.known_moments(first.cell) is None
