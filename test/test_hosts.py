@@ -227,6 +227,42 @@ def test_agents_on_two_other_hosts_give_the_single_host_run_bit_for_bit(
     assert both[:-1].all() and np.array_equal(a.torques[both], b.torques[both])
 
 
+@pytest.mark.ros
+def test_a_real_time_run_with_agents_on_two_other_hosts_hears_every_team_mate(tmp_path, lan):
+    # Real time over UDP between hosts: the agents read the states best effort, so a state
+    # lost on the wire is replaced by the next one, never repaired, and every agent must
+    # still know its whole team at every tick once it has heard it.
+    hosts = {'base': {'netns': lan.netns['base'], 'address': lan.address['base'],
+                      'run': ['simulator', 'recorder', 'visualizer']}}
+    hosts.update({h: {'netns': lan.netns[h], 'address': lan.address[h],
+                      'run': [f'robot_{i}' for i in robots]}
+                  for h, robots in AGENT_HOSTS.items()})
+    hosts_yaml = tmp_path / 'hosts.yaml'
+    hosts_yaml.write_text(yaml.safe_dump({'hosts': hosts, 'discovery': 'multicast'}))
+    out = tmp_path / 'rt'
+    res = subprocess.run(
+        [str(executable('coverage')), 'run', S1, '--out', str(out), '--no-progress',
+         '--hosts', str(hosts_yaml), '--mode', 'realtime', '--seed', '4', '--set',
+         'robots.count=4', '--duration', '4'], env=ros_env(private_domain()),
+        capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert res.returncode == 0, res.stdout + res.stderr
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['mode'] == 'realtime' and summary['dropped_robots'] == []
+    assert summary['mse_final'] < summary['mse_initial'] / 10
+    params = yaml.safe_load((out / 'params' / 'agents.yaml').read_text())
+    assert params['/**']['ros__parameters']['state_reliability'] == 'best_effort'
+    from coverage_sim.bagtypes import coverage_typestore
+    store = coverage_typestore()
+    msgs, _, _ = bag_messages(out / 'bag', {'/coverage/status'})
+    statuses = [store.deserialize_cdr(raw, kind) for _, kind, raw in msgs]
+    steps = [s for s in statuses if not s.braking]
+    assert len(steps) >= 4 * 60
+    assert all(s.neighbour_count == 3 for s in steps), \
+        sorted({(s.robot_id, s.neighbour_count) for s in steps})
+    # what each used was fresh: at most a few periods old (0.05 s each)
+    assert max(s.max_neighbour_age for s in steps) <= 0.2
+
+
 def test_coverage_params_prints_each_hosts_commands_with_its_environment(tmp_path):
     out = tmp_path / 'params'
     res = coverage(['params', S1, '--out', str(out), '--hosts',
