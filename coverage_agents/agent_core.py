@@ -335,10 +335,10 @@ def step_together(jobs: Sequence[StepJob]) -> list[StepResult]:
             continue
         at = own.stamp if now is None else now
         key = (id(others), at, core.config.bounds, core.config.staleness)
-        admitted = shared.get(key)
-        if admitted is None:
-            admitted = shared[key] = admissible(core.config, others, at)
         try:
+            admitted = shared.get(key)
+            if admitted is None:
+                admitted = shared[key] = admissible(core.config, others, at)
             neighbours, cell = core._cell(own, admitted)
         except (ArithmeticError, ValueError) as exc:
             results[i] = core.brake(own, f'control step failed: {exc!r}', start)
