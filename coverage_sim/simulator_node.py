@@ -10,11 +10,12 @@ see :meth:`Plant.follow`); the plant is integrated tick by tick:
   integrate the tick. Results do not depend on machine load.
 * realtime: the plant follows the wall clock, as real robots do. A timer wakes once per
   period and integrates every tick that is due by the wall clock (more than one when the
-  process was late, at most ``max_catchup_ticks``), each with the latest commands held, then
-  publishes the odometry of the newest tick. A robot whose latest command answers odometry
-  older than ``command_timeout`` (sim seconds) is stopped (v = w = 0, as a robot driver's
-  command timeout does) until a fresh command comes; one silent for ``barrier_timeout`` wall
-  seconds is reported as dropped.
+  process was late, at most ``max_catchup_ticks``), each with the latest commands held (a
+  torque command only over the tick it answers: over a later one the robot coasts, no
+  torque), then publishes the odometry of the newest tick. A robot whose latest command
+  answers odometry older than ``command_timeout`` (sim seconds) is stopped (v = w = 0, as a
+  robot driver's command timeout does) until a fresh command comes; one silent for
+  ``barrier_timeout`` wall seconds is reported as dropped.
 
 In both modes the lateness of every command (wall seconds from the publication of the
 odometry it answers to its arrival) is measured and its distribution published.
@@ -380,7 +381,16 @@ class Simulator(Node):
         moving = self.live & ~self.stopped
         self.plant.state[~moving, 3:5] = 0.0
         if self.interface == 'torque':
-            self.plant.step(self.commands, self.dt, active=moving)
+            # A torque command is for the tick of the odometry it answers. Held over a later
+            # tick (its answer came late, real time only) it would apply its feed-forward
+            # again and drive the robot past its command (3 v_max after a jump of v_d from
+            # -v_max to +v_max); the driver applies no torque then, so the robot keeps the
+            # velocity the command brought it to, as a velocity driver holding its last
+            # cmd_vel does. A late command never accelerates a robot.
+            fresh = self.command_tick == self.tick
+            torques = self.commands if fresh.all() else np.where(fresh[:, None],
+                                                                 self.commands, 0.0)
+            self.plant.step(torques, self.dt, active=moving)
         else:
             self.plant.follow(self.commands, self.dt, self.lag, active=moving)
         self.tick += 1

@@ -78,9 +78,10 @@ class Driver(GraphNode):
     """A test node: answers the simulator's odometry of robot 0 with torques, then falls
     silent; records the odometry and the simulator's status."""
 
-    def __init__(self, domain: int, answers: int) -> None:
+    def __init__(self, domain: int, answers: int, skip: frozenset[int] = frozenset()) -> None:
         super().__init__(domain, 'driver_probe')
         self.answers = answers
+        self.skip = skip          # odometry messages (by count from 0) left unanswered
         self.odoms: list[Odometry] = []
         self.status: dict = {}
         self.pub = self.node.create_publisher(WheelTorques, '/robot_0/wheel_torques', RELIABLE)
@@ -92,7 +93,7 @@ class Driver(GraphNode):
 
     def on_odom(self, msg: Odometry) -> None:
         self.odoms.append(msg)
-        if len(self.odoms) <= self.answers:
+        if len(self.odoms) <= self.answers and len(self.odoms) - 1 not in self.skip:
             cmd = WheelTorques(right=0.002, left=0.002)
             cmd.header.stamp = msg.header.stamp
             cmd.header.frame_id = 'robot_0/base_link'
@@ -119,6 +120,31 @@ def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_p
     assert late and all(vi == 0.0 for vi in late)       # stopped within the timeout
     assert driver.status['command_timeouts'] >= 1 and driver.status['stopped'] == [0]
     assert 'stopped: their latest command is older than 0.05 s' in log.read_text()
+
+
+def test_a_late_torque_command_is_not_applied_twice_the_robot_coasts(tmp_path):
+    # Issue 10's runaway and the README's overshoot: a torque held over a second tick applies
+    # its feed-forward twice. The driver answers every odometry with an accelerating torque
+    # but three of them; over such a tick the robot keeps its velocity (or, if the answer
+    # before was late too, is stopped): a late command never accelerates it.
+    domain = private_domain()
+    log = tmp_path / 'sim.log'
+    sim = start_node('simulator', log, domain, '-p', 'robot_count:=1', '-p', 'mode:=realtime',
+                     '-p', 'startup_timeout:=2.0', '-p', 'settle_time:=0.0')
+    skipped = frozenset({12, 20, 28})
+    driver = Driver(domain, answers=40, skip=skipped)
+    try:
+        assert driver.wait_for(lambda: len(driver.odoms) >= 36, 30.0)
+    finally:
+        driver.close()
+        stop(sim)
+    v = {round(from_stamp(o.header.stamp) * 20): o.twist.twist.linear.x for o in driver.odoms}
+    ticks = [round(from_stamp(o.header.stamp) * 20) for o in driver.odoms]
+    after = [(v[ticks[k]], v[ticks[k] + 1]) for k in sorted(skipped) if ticks[k] + 1 in v]
+    assert len(after) >= 2, ticks
+    assert all(later in (before, 0.0) for before, later in after), after
+    assert any(before > 0.0 and later == before for before, later in after), after
+    assert max(v.values()) > max(before for before, _ in after)   # accelerating in between
 
 
 @pytest.mark.parametrize('per_process', [1, 2])
