@@ -67,7 +67,7 @@ STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 #: a period later (its age is checked against the staleness bound), where a repair would come
 #: late anyway; and no reader acknowledges: with reliable readers, each state a robot sends
 #: made every other agent answer with an ACKNACK, which its writer then processed (at N = 20
-#: in real time that cost 17 % of the agents' CPU).
+#: in real time: 7-20 % of the agents' CPU, 70 % of their Fast DDS event threads' work).
 NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.BEST_EFFORT,
                         durability=DurabilityPolicy.VOLATILE)
