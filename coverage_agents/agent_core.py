@@ -345,17 +345,18 @@ def step_together(jobs: Sequence[StepJob]) -> list[StepResult]:
             continue
         started.append((i, neighbours, cell, time.perf_counter() - start))
     start = time.perf_counter()
-    moments: list[CellMoments | ArithmeticError | ValueError | None] = [
-        jobs[i][0].known_moments(cell) for i, _, cell, _ in started]
-    todo = [k for k, m in enumerate(moments) if m is None]
-    for k, fresh in zip(todo, _moments_together([(jobs[started[k][0]][0].config,
-                                                   started[k][2]) for k in todo]), strict=True):
-        moments[k] = fresh
-        if isinstance(fresh, CellMoments):
-            jobs[started[k][0]][0].remember_moments(started[k][2], fresh)
+    cores = [jobs[i][0] for i, _, _, _ in started]
+    known = [core.known_moments(cell) for core, (_, _, cell, _) in zip(cores, started)]
+    fresh = iter(_moments_together([(core.config, cell) for core, (_, _, cell, _), m
+                                    in zip(cores, started, known) if m is None]))
+    moments: list[CellMoments | ArithmeticError | ValueError] = []
+    for core, (_, _, cell, _), m in zip(cores, started, known):
+        got = m if m is not None else next(fresh)
+        if m is None and isinstance(got, CellMoments):
+            core.remember_moments(cell, got)
+        moments.append(got)
     share = (time.perf_counter() - start) / max(1, len(started))
-    done = [m for m in moments if m is not None]   # every one by now
-    for (i, neighbours, cell, spent), got in zip(started, done, strict=True):
+    for (i, neighbours, cell, spent), got in zip(started, moments, strict=True):
         core, own, _, _, dt = jobs[i]
         try:
             if isinstance(got, Exception):

@@ -125,15 +125,18 @@ class Repulsion:
         return self.hxx * ux * ux + 2.0 * self.hxy * ux * uy + self.hyy * uy * uy
 
 
-def _terms(d2: float, ux: float, uy: float, radius: float, repulsion_radius: float,
-           gradient_max: float) -> tuple[float, float, float, float, float, float] | None:
-    """One term of V_a at squared distance d2 along the unit vector u (from the other to this
-    robot): (gx, gy, hxx, hxy, hyy, V), or None beyond R_r (see :func:`repulsion`).
+#: One term of V_a: (gx, gy, hxx, hxy, hyy, V).
+_Term = tuple[float, float, float, float, float, float]
+
+
+def _term(d2: float, ux: float, uy: float, radius: float, repulsion_radius: float,
+          gradient_max: float) -> _Term:
+    """One term of V_a at squared distance d2 < R_r^2 (the caller checks) along the unit
+    vector u (from the other to this robot): (gx, gy, hxx, hxy, hyy, V) (see
+    :func:`repulsion`).
     """
     four_r2 = 4.0 * radius * radius
     rr2 = repulsion_radius * repulsion_radius
-    if d2 >= rr2:
-        return None
     if d2 > four_r2:
         # V = g(s)^2, s = d^2, g = (s - R_r^2) / (s - 4r^2) < 0: grad V = 4 g g' (p_i - p_j)
         # (the paper's formula), Hess V = 4 g g' I + 8 (g'^2 + g g'') (p_i - p_j)(p_i - p_j)^T.
@@ -158,11 +161,13 @@ def _pair(d2: float, ux: float, uy: float, radius: float, repulsion_radius: floa
     """One term of V_a at squared distance d2 along the unit vector u (from the other to this
     robot): gradient, Hessian, count (see :func:`repulsion`).
     """
-    t = _terms(d2, ux, uy, radius, repulsion_radius, gradient_max)
-    return Repulsion() if t is None else Repulsion(t[0], t[1], t[2], t[3], t[4], 1, t[5])
+    if d2 >= repulsion_radius * repulsion_radius:
+        return Repulsion()
+    t = _term(d2, ux, uy, radius, repulsion_radius, gradient_max)
+    return Repulsion(t[0], t[1], t[2], t[3], t[4], 1, t[5])
 
 
-def _sum(terms: list[tuple[float, float, float, float, float, float]]) -> Repulsion:
+def _sum(terms: list[_Term]) -> Repulsion:
     """The terms summed in their order, as Repulsion() + _pair(...) + ... adds them (a term
     beyond R_r adds zeros, which change no sum that starts at +0.0: left out).
     """
@@ -179,7 +184,7 @@ def _sum(terms: list[tuple[float, float, float, float, float, float]]) -> Repuls
 
 def _robot_terms(px: float, py: float, others: Sequence[tuple[float, float]],
                  ids: Sequence[int], own_id: int, radius: float, repulsion_radius: float,
-                 gradient_max: float) -> list[tuple[float, float, float, float, float, float]]:
+                 gradient_max: float) -> list[_Term]:
     """The terms of the ``others`` (x, y as floats) within R_r of (px, py), in their order."""
     rr2 = repulsion_radius * repulsion_radius
     out = []
@@ -190,15 +195,13 @@ def _robot_terms(px: float, py: float, others: Sequence[tuple[float, float]],
             continue
         d = math.sqrt(d2)
         ux, uy = (dx / d, dy / d) if d > 0.0 else separation_direction(own_id, ids[k])
-        t = _terms(d2, ux, uy, radius, repulsion_radius, gradient_max)
-        if t is not None:
-            out.append(t)
+        out.append(_term(d2, ux, uy, radius, repulsion_radius, gradient_max))
     return out
 
 
 def _wall_terms(position: Sequence[float], domain: ConvexDomain, radius: float,
                 repulsion_radius: float, gradient_max: float
-                ) -> list[tuple[float, float, float, float, float, float]]:
+                ) -> list[_Term]:
     """The terms of the domain's edges within reach (see :func:`wall_repulsion`)."""
     rr2 = repulsion_radius * repulsion_radius
     out = []
@@ -206,9 +209,7 @@ def _wall_terms(position: Sequence[float], domain: ConvexDomain, radius: float,
         d2 = 4.0 * e * e if e > 0.0 else 0.0
         if d2 >= rr2:
             continue
-        t = _terms(d2, nx, ny, radius, repulsion_radius, gradient_max)
-        if t is not None:
-            out.append(t)
+        out.append(_term(d2, nx, ny, radius, repulsion_radius, gradient_max))
     return out
 
 
