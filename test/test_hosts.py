@@ -151,6 +151,21 @@ def to_multicast(frames: list[bytes], group: bytes = bytes([239, 255, 0, 1])) ->
     return sum(f[12:14] == b'\x08\x00' and f[30:34] == group for f in frames)
 
 
+def lan_hosts_file(path: Path, lan: VirtualLan, discovery: str) -> Path:
+    """A hosts file for ``lan`` at ``path``: the simulator, recorder and visualizer on base,
+    the robots on the AGENT_HOSTS; ``discovery`` multicast, or server (on base).
+    """
+    hosts = {'base': {'netns': lan.netns['base'], 'address': lan.address['base'],
+                      'run': ['simulator', 'recorder', 'visualizer']}}
+    hosts.update({h: {'netns': lan.netns[h], 'address': lan.address[h],
+                      'run': [f'robot_{i}' for i in robots]}
+                  for h, robots in AGENT_HOSTS.items()})
+    path.write_text(yaml.safe_dump(
+        {'hosts': hosts, 'discovery': 'multicast' if discovery == 'multicast' else
+         {'server': 'base'}}))
+    return path
+
+
 @pytest.fixture(scope='module')
 def single_host_run(tmp_path_factory):
     """The reference: the same run with every process on this host (shared memory)."""
@@ -165,15 +180,7 @@ def single_host_run(tmp_path_factory):
 @pytest.mark.parametrize('discovery', ['multicast', 'server'])
 def test_agents_on_two_other_hosts_give_the_single_host_run_bit_for_bit(
         tmp_path, lan, discovery, single_host_run):
-    hosts = {'base': {'netns': lan.netns['base'], 'address': lan.address['base'],
-                      'run': ['simulator', 'recorder', 'visualizer']}}
-    hosts.update({h: {'netns': lan.netns[h], 'address': lan.address[h],
-                      'run': [f'robot_{i}' for i in robots]}
-                  for h, robots in AGENT_HOSTS.items()})
-    hosts_yaml = tmp_path / 'hosts.yaml'
-    hosts_yaml.write_text(yaml.safe_dump(
-        {'hosts': hosts, 'discovery': 'multicast' if discovery == 'multicast' else
-         {'server': 'base'}}))
+    hosts_yaml = lan_hosts_file(tmp_path / 'hosts.yaml', lan, discovery)
     multi = tmp_path / 'multi'
     before = {h: lan.counters(h) for h in lan.netns}
     captures = {h: Capture(lan.netns[h]) for h in AGENT_HOSTS}
@@ -232,13 +239,7 @@ def test_a_real_time_run_with_agents_on_two_other_hosts_hears_every_team_mate(tm
     # Real time over UDP between hosts: the agents read the states best effort, so a state
     # lost on the wire is replaced by the next one, never repaired, and every agent must
     # still know its whole team at every tick once it has heard it.
-    hosts = {'base': {'netns': lan.netns['base'], 'address': lan.address['base'],
-                      'run': ['simulator', 'recorder', 'visualizer']}}
-    hosts.update({h: {'netns': lan.netns[h], 'address': lan.address[h],
-                      'run': [f'robot_{i}' for i in robots]}
-                  for h, robots in AGENT_HOSTS.items()})
-    hosts_yaml = tmp_path / 'hosts.yaml'
-    hosts_yaml.write_text(yaml.safe_dump({'hosts': hosts, 'discovery': 'multicast'}))
+    hosts_yaml = lan_hosts_file(tmp_path / 'hosts.yaml', lan, 'multicast')
     out = tmp_path / 'rt'
     res = subprocess.run(
         [str(executable('coverage')), 'run', S1, '--out', str(out), '--no-progress',

@@ -138,8 +138,8 @@ def test_a_late_torque_command_is_not_applied_twice_the_robot_coasts(tmp_path):
     finally:
         driver.close()
         stop(sim)
-    v = {round(from_stamp(o.header.stamp) * 20): o.twist.twist.linear.x for o in driver.odoms}
     ticks = [round(from_stamp(o.header.stamp) * 20) for o in driver.odoms]
+    v = {tick: o.twist.twist.linear.x for tick, o in zip(ticks, driver.odoms)}
     after = [(v[ticks[k]], v[ticks[k] + 1]) for k in sorted(skipped) if ticks[k] + 1 in v]
     assert len(after) >= 2, ticks
     assert all(later in (before, 0.0) for before, later in after), after
