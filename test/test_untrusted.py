@@ -79,8 +79,9 @@ def test_foreign_and_absurd_samples_leave_every_result_as_without_them(tmp_path)
     assert res.returncode == 0, res.stdout + res.stderr
 
     # The intruder acts once it hears the run's odometry, and a lockstep run of 5 robots ticks
-    # for about 1 s of wall time: on a loaded machine its reader may match only after the
-    # end. That run tells nothing, so it is made again (at most three runs in all).
+    # for about 2 s of wall time. It is created first, with the run's Fast DDS profile
+    # (conftest.py), so the run's processes learn of it from its announcements as they start.
+    # A run it never heard tells nothing, so it is made again (at most three runs in all).
     for attempt in range(3):
         dirty = tmp_path / f'dirty{attempt}'
         domain = private_domain()
