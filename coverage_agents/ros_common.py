@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -12,6 +13,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from coverage_agents.ros_math import robot_name as robot_name  # re-exported for the nodes
 from coverage_agents.ros_math import split_seconds
+
+# A message type's first use imports rosidl_generator_py, whose __init__ also imports the
+# message code generator (rosidl_parser, lark) and goes on without it on an ImportError. No
+# node generates code, and the generator costs 7 MB of every process (68.0 -> 61.1 MB peak,
+# a node with one publisher); a None entry makes its import raise ModuleNotFoundError.
+sys.modules.setdefault('rosidl_generator_py.generate_py_impl', None)  # type: ignore[arg-type]
 
 AGENT_STATES_TOPIC = '/coverage/agent_states'
 CLOCK_TOPIC = '/clock'

@@ -135,3 +135,31 @@ def test_package_xml_parses_and_lists_every_runtime_dependency():
     msgs = parse_package(str(ROOT / 'msg_defs' / 'package.xml'))
     assert msgs.name == 'coverage_msgs'
     assert {'std_msgs', 'geometry_msgs'} <= {d.name for d in msgs.build_depends}
+
+
+LOADS = """
+import sys, rclpy
+if sys.argv[1] == 'nodes':
+    import coverage_agents.ros_common
+from coverage_msgs.msg import AgentState
+rclpy.init()
+node = rclpy.create_node('loads')
+node.create_publisher(AgentState, 'states', 1)    # imports the type support
+print(' '.join(m for m in ('rosidl_generator_py', 'rosidl_parser.parser', 'lark')
+               if m in sys.modules))
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+def test_nodes_do_not_load_the_message_code_generator():
+    # A message's type support imports rosidl_generator_py, whose __init__ also loads the
+    # code generator (rosidl_parser, lark: 7 MB); ros_common keeps it out of every node.
+    loaded = {}
+    for who in ('plain', 'nodes'):
+        res = subprocess.run([PYTHON, '-c', LOADS, who], capture_output=True, text=True,
+                             timeout=60, env=ros_env(private_domain()))
+        assert res.returncode == 0, res.stderr
+        loaded[who] = set(res.stdout.split())
+    assert loaded['plain'] == {'rosidl_generator_py', 'rosidl_parser.parser', 'lark'}
+    assert loaded['nodes'] == {'rosidl_generator_py'}
