@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import subprocess
 import sys
@@ -37,6 +38,7 @@ class Intruder(GraphNode):
         self.stamp = None
         self.node.create_subscription(Odometry, '/robot_0/odom', self.on_odom, RELIABLE)
         self.sent = 0
+        self.saw_publisher = False   # for a failure's message: discovery or delivery
 
     def on_odom(self, msg: Odometry) -> None:
         if msg.header.frame_id == 'world':
@@ -69,6 +71,8 @@ class Intruder(GraphNode):
         k = 0
         while proc.poll() is None and time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.005)
+            if k % 50 == 0 and not self.saw_publisher:
+                self.saw_publisher = self.node.count_publishers('/robot_0/odom') > 0
             self.publish_round(k)
             k += 1
 
@@ -99,7 +103,10 @@ def test_foreign_and_absurd_samples_leave_every_result_as_without_them(tmp_path)
         assert proc.returncode == 0, err
         if intruder.sent > 10:
             break
-    assert intruder.sent > 10, 'the intruder never heard the run in three runs'
+    assert intruder.sent > 10, (
+        'the intruder never heard the run in three runs; it saw the publisher of /robot_0/odom '
+        f'in the last: {intruder.saw_publisher}; Fast DDS profile '
+        f'{os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE")}')
     a, b = (json.loads((d / 'summary.json').read_text()) for d in (clean, dirty))
     assert b['dropped_robots'] == [] and 'exited' not in err        # no agent died
     # The swarm moved exactly as without the intruder (lockstep is deterministic) ...
