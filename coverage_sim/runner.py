@@ -189,6 +189,8 @@ class Run:
                 c.process.kill()
                 c.process.wait()
                 killed.append(c)
+                print(f'[coverage] {c.name} did not exit within {timeout:.0f} s of SIGINT and '
+                      f'was killed (see logs/{c.name}.log)', file=sys.stderr)
             c.log.close()
         return killed
 

@@ -6,6 +6,7 @@ import json
 import math
 import re
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -385,3 +386,25 @@ def test_sigterm_to_the_runner_stops_every_process_it_started(tmp_path):
                                                        capture_output=True).returncode == 0]
     assert not alive
     assert (out / 'bag' / 'metadata.yaml').is_file()     # the recorder closed its bag
+
+
+def test_a_process_that_ignores_sigint_is_killed_and_named(tmp_path, capsys):
+    from coverage_sim.runner import Run
+    from coverage_sim.scenario import load_scenario
+    (tmp_path / 'logs').mkdir()
+    run = Run(load_scenario(str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')), tmp_path,
+              {})
+    deaf = run.start_command('deaf', 'visualizer', [sys.executable, '-c', (
+        'import signal, sys, time; signal.signal(signal.SIGINT, signal.SIG_IGN); '
+        'print("ready", flush=True); time.sleep(60)')], env={})
+    polite = run.start_command('polite', 'visualizer', [sys.executable, '-c', (
+        'import sys, time; print("ready", flush=True); time.sleep(60)')], env={})
+    for name in ('deaf', 'polite'):
+        assert wait_for_line(tmp_path / 'logs' / f'{name}.log', 'ready')
+    t0 = time.monotonic()
+    killed = run.stop([deaf, polite], timeout=1.0)
+    assert [c.name for c in killed] == ['deaf'] and time.monotonic() - t0 < 30
+    assert deaf.process.returncode == -9 and polite.process.returncode != 0
+    err = capsys.readouterr().err
+    assert '[coverage] deaf did not exit within 1 s of SIGINT and was killed' in err
+    assert 'polite' not in err
