@@ -14,7 +14,7 @@ if str(ROOT) not in sys.path:
 # run is an old participant to the run's processes, and they learn of it from its own
 # announcements only: with Fast DDS' defaults (5 in 0.5 s, then one every 3 s) the
 # intruder of test_untrusted.py missed a whole 5 s lockstep run in 6 of 21 tries; with the
-# profile's 30 in 6 s, 0 of 28. Processes the tests start inherit it, as `coverage params`
+# profile's 30 in 6 s, 0 of 76. Processes the tests start inherit it, as `coverage params`
 # tells a user to do; coverage run sets its own where it needs another.
 if not (os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') or
         os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE')):
