@@ -397,8 +397,11 @@ def test_a_process_that_ignores_sigint_is_killed_and_named(tmp_path, capsys):
     deaf = run.start_command('deaf', 'visualizer', [sys.executable, '-c', (
         'import signal, sys, time; signal.signal(signal.SIGINT, signal.SIG_IGN); '
         'print("ready", flush=True); time.sleep(60)')], env={})
+    # Its own handler: a shell's background job (CI may be one) starts with SIGINT ignored,
+    # and Python keeps an ignored SIGINT ignored (rclpy's nodes install their own handler).
     polite = run.start_command('polite', 'visualizer', [sys.executable, '-c', (
-        'import sys, time; print("ready", flush=True); time.sleep(60)')], env={})
+        'import signal, sys, time; signal.signal(signal.SIGINT, signal.default_int_handler); '
+        'print("ready", flush=True); time.sleep(60)')], env={})
     for name in ('deaf', 'polite'):
         assert wait_for_line(tmp_path / 'logs' / f'{name}.log', 'ready')
     t0 = time.monotonic()
