@@ -156,20 +156,9 @@ def _term(d2: float, ux: float, uy: float, radius: float, repulsion_radius: floa
     return -gradient_max * ux, -gradient_max * uy, 0.0, 0.0, 0.0, math.inf
 
 
-def _pair(d2: float, ux: float, uy: float, radius: float, repulsion_radius: float,
-          gradient_max: float) -> Repulsion:
-    """One term of V_a at squared distance d2 along the unit vector u (from the other to this
-    robot): gradient, Hessian, count (see :func:`repulsion`).
-    """
-    if d2 >= repulsion_radius * repulsion_radius:
-        return Repulsion()
-    t = _term(d2, ux, uy, radius, repulsion_radius, gradient_max)
-    return Repulsion(t[0], t[1], t[2], t[3], t[4], 1, t[5])
-
-
 def _sum(terms: list[_Term]) -> Repulsion:
-    """The terms summed in their order, as Repulsion() + _pair(...) + ... adds them (a term
-    beyond R_r adds zeros, which change no sum that starts at +0.0: left out).
+    """The terms summed in their order, as Repulsion() + Repulsion(*term) + ... adds them (a
+    term beyond R_r adds zeros, which change no sum that starts at +0.0: left out).
     """
     gx = gy = hxx = hxy = hyy = value = 0.0
     for t in terms:

@@ -58,10 +58,19 @@ def test_an_edge_repels_like_the_mirror_image_of_the_robot():
 
 
 def test_the_sums_of_V_a_are_the_pair_terms_added_in_order_bit_for_bit():
-    # repulsion and wall_repulsion add floats as Repulsion() + _pair(...) + ... does (the
-    # definition); the lockstep runs' bit-identity with the reference rests on the order.
-    from coverage_agents.control import Repulsion, _pair
+    # repulsion and wall_repulsion add floats as Repulsion() + pair(...) + ... does (the
+    # definition: a term within R_r, none beyond); the lockstep runs' bit-identity with the
+    # reference rests on the order.
+    from coverage_agents.control import Repulsion, _term
     from coverage_agents.geometry import separation_direction
+
+    def pair(d2, ux, uy, radius, repulsion_radius, gradient_max):
+        if d2 >= repulsion_radius * repulsion_radius:
+            return Repulsion()
+        gx, gy, hxx, hxy, hyy, value = _term(d2, ux, uy, radius, repulsion_radius,
+                                             gradient_max)
+        return Repulsion(gx, gy, hxx, hxy, hyy, 1, value)
+
     rng = np.random.default_rng(7)
     for trial in range(300):
         p = tuple(float(c) for c in rng.uniform(-0.1, 2.1, 2))
@@ -77,11 +86,11 @@ def test_the_sums_of_V_a_are_the_pair_terms_added_in_order_bit_for_bit():
             dx, dy = p[0] - q[0], p[1] - q[1]
             d = math.sqrt(dx * dx + dy * dy)
             u = (dx / d, dy / d) if d > 0 else separation_direction(0, ids[k])
-            want = want + _pair(dx * dx + dy * dy, *u, R, RR, GMAX)
+            want = want + pair(dx * dx + dy * dy, *u, R, RR, GMAX)
         assert repulsion(p, others, R, RR, GMAX) == want
         walls = Repulsion()
         for e, nx, ny in SQUARE.edge_distances(p):
-            walls = walls + _pair(4.0 * e * e if e > 0.0 else 0.0, nx, ny, R, RR, GMAX)
+            walls = walls + pair(4.0 * e * e if e > 0.0 else 0.0, nx, ny, R, RR, GMAX)
         assert wall_repulsion(p, SQUARE, R, RR, GMAX) == walls
 
 
