@@ -40,6 +40,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Mapping, MutableMapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,11 +90,17 @@ PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 LOCALHOST_PROFILE = Path(__file__).resolve().parents[1] / 'config' / 'fastdds' / 'localhost.xml'
 
 
-def use_profile(env: dict[str, str], profile: Path) -> None:
+def use_profile(env: MutableMapping[str, str], profile: Path) -> None:
     """Make ``profile`` the Fast DDS profile of the processes started with ``env`` (under both
     names: Fast DDS 2.14 reads FASTRTPS_DEFAULT_PROFILES_FILE, 3.x FASTDDS_).
     """
     env['FASTRTPS_DEFAULT_PROFILES_FILE'] = env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(profile)
+
+
+def names_profile(env: Mapping[str, str]) -> bool:
+    """True when ``env`` names a Fast DDS profile already (under either name): the user's."""
+    return bool(env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or
+                env.get('FASTDDS_DEFAULT_PROFILES_FILE'))
 
 
 @functools.cache

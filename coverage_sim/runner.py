@@ -26,6 +26,7 @@ from coverage_sim.hosts import (
     check_groups,
     describe,
     enter_netns,
+    names_profile,
     use_profile,
 )
 from coverage_sim.scenario import Scenario
@@ -110,8 +111,7 @@ def run_environment(domain_id: int | None = None, participants: int = 0,
                 f'{-(-(participants - 3) // (MANY_PARTICIPANTS - 3))} or more')
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'   # rmw keeps the profile's
         use_profile(env, MANY_PROFILE)
-    elif env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and not (
-            env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE')):
+    elif env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and not names_profile(env):
         use_profile(env, LOCALHOST_PROFILE)
     return env
 
