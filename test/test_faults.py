@@ -191,8 +191,8 @@ class Probe(GraphNode):
         self.torques: list[WheelTorques] = []
         self.statuses: list[CoverageStatus] = []
         self.odoms: list[Odometry] = []
-        self.node.create_subscription(WheelTorques, '/robot_0/wheel_torques',
-                                      self.torques.append, RELIABLE)
+        self.torque_sub = self.node.create_subscription(WheelTorques, '/robot_0/wheel_torques',
+                                                        self.torques.append, RELIABLE)
         self.node.create_subscription(CoverageStatus, '/coverage/status', self.statuses.append,
                                       RELIABLE)
         self.node.create_subscription(Odometry, '/robot_0/odom', self.odoms.append, RELIABLE)
@@ -200,7 +200,16 @@ class Probe(GraphNode):
                                       STATES_QOS)
 
     def wait_for_subscriber(self, topic: str) -> None:
+        """Until the agent's reader of ``topic`` is matched to this probe's writer and its
+        torque writer to this probe's reader: matched, not only seen in the graph (a reliable
+        volatile sample sent before would be lost: the first-step test once got no torque at
+        all in a full suite, most likely so).
+        """
+        writer = {'/robot_0/odom': self.odom_pub, '/coverage/agent_states': self.state_pub,
+                  '/robot_0/wheel_torques': self.torque_pub}[topic]
         assert self.wait_for(lambda: self.node.count_subscribers(topic) > 0)
+        assert self.wait_for(lambda: writer.get_subscription_count() > 0 and
+                             self.torque_sub.get_publisher_count() > 0)
         self.spin(0.5)
 
     def odom(self, robot: int, tick: int, x: float = 0.5, y: float = 0.5,
