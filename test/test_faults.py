@@ -212,6 +212,16 @@ class Probe(GraphNode):
                              self.torque_sub.get_publisher_count() > 0)
         self.spin(0.5)
 
+    def graph(self) -> dict[str, object]:
+        """What this probe sees of the graph, for a failure's message."""
+        node = self.node
+        return {'nodes': sorted(node.get_node_names_and_namespaces()),
+                **{t: (node.count_publishers(t), node.count_subscribers(t))
+                   for t in ('/robot_0/odom', '/robot_0/wheel_torques',
+                             '/coverage/agent_states', '/clock')},
+                'matched': (self.odom_pub.get_subscription_count(),
+                            self.torque_sub.get_publisher_count())}
+
     def odom(self, robot: int, tick: int, x: float = 0.5, y: float = 0.5,
              frame: str = 'world', rate: float = 20.0) -> None:
         msg = Odometry()
@@ -301,7 +311,9 @@ def test_the_first_step_waits_for_late_matched_neighbours_and_later_steps_do_not
             assert probe.torques == []
             sent = time.monotonic()
             probe.state(1, 1, 1.5, 1.5)
-            assert probe.wait_for(lambda: len(probe.torques) == 1, timeout=3.0)
+            assert probe.wait_for(lambda: len(probe.torques) == 1, timeout=3.0), (
+                f'domain {domain}: no torque; the graph: {probe.graph()}; the agent: '
+                f'{log.read_text()[-600:]}')
             assert time.monotonic() - sent < 1.0
             assert 'not waiting' not in log.read_text()
             asked = time.monotonic()
