@@ -4,6 +4,9 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh
 OUT ?= runs/demo
 PYTEST_ARGS ?=
+# make test runs the test files on this many pytest-xdist workers (0: in this process, one
+# test at a time); each worker has its own half of the test domain ids.
+PYTEST_WORKERS ?= 2
 
 .PHONY: setup demo test test-all lint bench-core bench bench-peer stress clean
 
@@ -21,15 +24,17 @@ demo: setup
 	@echo "[make demo] numbers: $(OUT)/summary.json, $(OUT)/metrics.csv; the bag: $(OUT)/bag"
 
 test: setup
-	@echo "[make test] lint, then pytest (unit tests of the core, then real ROS 2 processes)"
+	@echo "[make test] lint, then pytest on $(PYTEST_WORKERS) workers (the core without ROS, and real ROS 2 processes)"
 	@$(ENV) && ruff check coverage_agents coverage_sim test && mypy && \
-	  python -m pytest -q -p no:cacheprovider -m 'not slow' $(PYTEST_ARGS) test
+	  python -m pytest -q -p no:cacheprovider -m 'not slow' -n $(PYTEST_WORKERS) --dist loadfile \
+	  $(PYTEST_ARGS) test
 
 # Every test, the slow ones too (velocity robots at the paper's scale in both modes, 35
-# processes on localhost, the bench's real-time table and peer, the reproduction report).
+# processes on localhost, the bench's real-time table and peer, the reproduction report), one
+# at a time: the slow ones run at the paper's scale and want the whole machine.
 test-all: setup
 	@$(ENV) && ruff check coverage_agents coverage_sim test && mypy && \
-	  python -m pytest -q -p no:cacheprovider $(PYTEST_ARGS) test
+	  python -m pytest -q -p no:cacheprovider -n 0 $(PYTEST_ARGS) test
 
 lint: setup
 	@$(ENV) && ruff check coverage_agents coverage_sim test

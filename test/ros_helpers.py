@@ -22,6 +22,14 @@ def private_domain() -> int:
     """
     from coverage_sim.tools.shm import clean_zombie_ports
     lo, hi = (int(v) for v in os.environ.get('COVERAGE_TEST_DOMAINS', '110-229').split('-'))
+    # pytest-xdist workers (gw0, gw1, ...) split the range: two tests running at once never
+    # share a domain.
+    worker = os.environ.get('PYTEST_XDIST_WORKER', '')
+    workers = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+    if worker.startswith('gw') and workers > 1:
+        share = (hi - lo + 1) // workers
+        lo = lo + int(worker[2:]) * share
+        hi = lo + share - 1
     domain = lo + (os.getpid() * 7 + next(_counter)) % (hi - lo + 1)
     clean_zombie_ports(domain)   # a killed process of an earlier test may have left ports
     return domain

@@ -9,8 +9,8 @@ import struct
 
 import pytest
 
-from coverage_agents.core.agent_core import RobotState
 from coverage_agents.core.neighbours import PHANTOM_BASE, NeighbourTable
+from coverage_agents.core.state import RobotState
 from coverage_agents.messages import auth
 from coverage_agents.messages.auth import (
     ODOMETRY,

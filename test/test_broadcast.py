@@ -2,8 +2,8 @@
 
 import math
 
-from coverage_agents.core.agent_core import RobotState
 from coverage_agents.core.broadcast import Broadcaster, BroadcastPolicy, drift
+from coverage_agents.core.state import RobotState
 
 POLICY = BroadcastPolicy(position=0.002, heading=0.02, speed=0.01, yaw_rate=0.05,
                          heartbeat=0.25)

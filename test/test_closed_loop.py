@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from coverage_agents.core.agent_core import AgentCore, RobotState
+from coverage_agents.core.agent_core import AgentCore
 from coverage_agents.core.config import agent_config
 from coverage_agents.core.control import computed_torque, kinematic_law, repulsion_gradient
 from coverage_agents.core.dynamics import DriveModel
+from coverage_agents.core.state import RobotState
 from coverage_sim.world.metrics import converged_time, coverage_frame, motion_quality
 from coverage_sim.world.plant import Plant, pairwise_min_distance
 from coverage_sim.world.reference import simulate

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from coverage_agents.core.agent_core import AgentCore, RobotState
+from coverage_agents.core.agent_core import AgentCore
 from coverage_agents.core.config import agent_config, density_params_from_config
 from coverage_agents.core.density import Density, density_from_config
 from coverage_agents.core.density_schedule import (
@@ -23,6 +23,7 @@ from coverage_agents.core.density_schedule import (
 )
 from coverage_agents.core.geometry import ConvexDomain, voronoi_cell
 from coverage_agents.core.integration import cell_moments
+from coverage_agents.core.state import RobotState
 from coverage_agents.messages.density_msg import fill_message, update_from_message
 from coverage_sim.record.density_timeline import Switch, adoption, densities_per_tick, phases
 from coverage_sim.tools.density_cli import build_update, density_block

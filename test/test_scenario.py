@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import copy
+import math
 
+import numpy as np
 import pytest
 import yaml
 
-from coverage_sim.world.scenario import ScenarioError, apply_override, load_scenario, resolve
+from coverage_agents.core.geometry import ConvexDomain
+from coverage_sim.world.scenario import (
+    ScenarioError,
+    apply_override,
+    load_scenario,
+    packing_bound,
+    random_safe_positions,
+    resolve,
+)
 from ros_helpers import ROOT
 
 BASE = yaml.safe_load((ROOT / 'config' / 'scenarios' / 's3_gaussian.yaml').read_text())
@@ -98,3 +108,19 @@ def test_the_six_paper_scenarios_are_valid_and_reproducible():
         b = load_scenario(a.raw)            # the resolved scenario.yaml resolves to itself
         assert a.n_robots == 20 and (a.initial_poses == b.initial_poses).all()
         assert abs(a.initial_poses[:, 2] - 1.5707963267948966).max() == 0.0
+
+
+@pytest.mark.parametrize('spacing', [0.1, 0.26, 0.5])
+def test_the_packing_bound_holds_a_hexagonal_packing_and_too_many_robots_fail_at_once(spacing):
+    # A bound below what fits would refuse a placement that exists; the densest packing of
+    # the plane (hexagonal) must fit under it, and a count above it fails without drawing.
+    domain = ConvexDomain.rectangle(2.0, 2.0)
+    best = 0
+    for shift in np.linspace(0.0, spacing, 5):
+        ys = np.arange(shift, 2.0 + 1e-12, spacing * math.sqrt(3.0) / 2.0)
+        best = max(best, sum(len(np.arange((k % 2) * spacing / 2.0, 2.0 + 1e-12, spacing))
+                             for k in range(len(ys))))
+    most = packing_bound(domain, spacing)
+    assert best <= most < 1.5 * best
+    with pytest.raises(ScenarioError, match=f'at most {most} centres'):   # not 'could not'
+        random_safe_positions(domain, most + 1, 0.0, spacing, seed=1, attempts=10**9)

@@ -9,10 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from coverage_agents.core.agent_core import AgentCore, RobotState
+from coverage_agents.core.agent_core import AgentCore
 from coverage_agents.core.config import agent_config
 from coverage_agents.core.dynamics import DriveModel
 from coverage_agents.core.estimation import Estimator, Measurement, SensorModel, step_time
+from coverage_agents.core.state import RobotState
 from coverage_sim.world.metrics import motion_quality
 from coverage_sim.world.plant import Plant
 from coverage_sim.world.reference import simulate

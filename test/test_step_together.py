@@ -7,9 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from coverage_agents.core.agent_core import AgentCore, RobotState, admissible, step_together
+from coverage_agents.core.agent_core import AgentCore, admissible, step_together
 from coverage_agents.core.config import agent_config
 from coverage_agents.core.neighbours import PHANTOM_BASE
+from coverage_agents.core.state import RobotState
 
 BIMODAL = {'density_weights': [1.0, 1.0], 'density_means': [1 / 3, 1 / 3, 5 / 3, 5 / 3],
            'density_sigmas': [0.18, 0.18], 'radius': 0.08}

@@ -6,8 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coverage_agents.core.agent_core import AgentCore, RobotState
+from coverage_agents.core.agent_core import AgentCore
 from coverage_agents.core.config import agent_config
+from coverage_agents.core.state import RobotState
 from coverage_agents.core.validation import StateBounds, state_problem
 
 CONFIG = agent_config({'robot_id': 0, 'radius': 0.13, 'avoidance': True, 'v_max': 0.2})

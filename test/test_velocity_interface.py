@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 import yaml
 
-from coverage_agents.core.agent_core import AgentCore, RobotState
+from coverage_agents.core.agent_core import AgentCore
 from coverage_agents.core.config import agent_config
 from coverage_agents.core.dynamics import DriveModel
+from coverage_agents.core.state import RobotState
 from coverage_sim.world.plant import Plant
 from coverage_sim.world.reference import simulate
 from coverage_sim.world.scenario import ScenarioError, load_scenario

@@ -15,9 +15,10 @@ import time
 
 import numpy as np
 
-from coverage_agents.core.agent_core import AgentCore, RobotState
+from coverage_agents.core.agent_core import AgentCore
 from coverage_agents.core.config import agent_config
 from coverage_agents.core.integration import cell_moments
+from coverage_agents.core.state import RobotState
 
 BIMODAL = {'density_weights': [1.0, 1.0], 'density_means': [1 / 3, 1 / 3, 5 / 3, 5 / 3],
            'density_sigmas': [0.18, 0.18]}

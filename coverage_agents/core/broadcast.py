@@ -1,7 +1,7 @@
 """When a robot broadcasts its state: every tick, or when its team would mispredict it.
 
 Every receiver predicts a neighbour's state from the newest one it has
-(:meth:`~coverage_agents.core.agent_core.RobotState.predicted`: along the unicycle arc of its
+(:meth:`~coverage_agents.core.state.RobotState.predicted`: along the unicycle arc of its
 v and w). A robot that runs the same prediction from its own last broadcast knows what its team
 believes of it, and needs to broadcast only when that belief has drifted from what it measures
 by more than a threshold (send-on-delta against a shared model, as dead reckoning in
@@ -20,12 +20,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
 
 from coverage_agents.core.control import wrap_angle
-
-if TYPE_CHECKING:   # the config holds a policy, and the control step imports the config
-    from coverage_agents.core.agent_core import RobotState
+from coverage_agents.core.state import RobotState
 
 
 @dataclass(frozen=True)

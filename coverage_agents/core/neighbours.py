@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from coverage_agents.core.agent_core import RobotState
+from coverage_agents.core.state import RobotState
 from coverage_agents.core.validation import MOTION_SLACK, motion_problem
 from coverage_agents.messages.ros_math import tick_of
 

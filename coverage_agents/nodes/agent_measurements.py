@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import time
 
-from coverage_agents.core.agent_core import RobotState
+from coverage_agents.core.state import RobotState
 from coverage_agents.core.validation import state_problem
 from coverage_agents.messages.auth import (
     ODOMETRY,

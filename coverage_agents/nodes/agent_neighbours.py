@@ -14,8 +14,8 @@ import math
 import random
 import time
 
-from coverage_agents.core.agent_core import RobotState
 from coverage_agents.core.neighbours import SUSPECT_MEMORY, NeighbourTable
+from coverage_agents.core.state import RobotState
 from coverage_agents.core.validation import received_state_problem
 from coverage_agents.messages.auth import REPLAYED, Verifier
 from coverage_agents.messages.wire import StateFields, decode_agent_state

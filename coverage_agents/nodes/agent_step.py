@@ -13,8 +13,9 @@ from __future__ import annotations
 import math
 import time
 
-from coverage_agents.core.agent_core import RobotState, StepJob, StepResult
+from coverage_agents.core.agent_core import StepJob, StepResult
 from coverage_agents.core.neighbours import IMPLAUSIBLE
+from coverage_agents.core.state import RobotState
 from coverage_agents.nodes.rejections import AUTH
 
 

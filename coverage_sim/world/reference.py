@@ -24,8 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from coverage_agents.core.agent_core import AgentCore, RobotState, StepJob, step_together
+from coverage_agents.core.agent_core import AgentCore, StepJob, step_together
 from coverage_agents.core.estimation import Measurement, step_time
+from coverage_agents.core.state import RobotState
 from coverage_agents.messages.ros_math import observed_stamp, observed_yaw
 from coverage_sim.world.metrics import ContactCounter, coverage_frame
 from coverage_sim.world.plant import Plant

@@ -436,19 +436,40 @@ def _checked_program(program: Sequence[DensityUpdate], config: AgentConfig,
 def random_safe_positions(domain: ConvexDomain, count: int, radius: float, clearance: float,
                           seed: int, attempts: int = 200000) -> np.ndarray:
     """``count`` uniformly random positions whose disks lie in the domain and do not overlap
-    (centre distance >= 2r + clearance); reproducible from ``seed``.
+    (centre distance >= 2r + clearance); reproducible from ``seed``. ScenarioError at once
+    when no placement can exist (more than :func:`packing_bound` robots), else after
+    ``attempts`` draws.
     """
+    spacing = 2 * radius + clearance
+    most = packing_bound(domain, spacing)
+    if count > most:
+        raise ScenarioError(f'robots.count: {count} robots of radius {radius} cannot stand in '
+                            f'the domain without overlap (at most {most} centres '
+                            f'{spacing:g} m apart fit in it)')
     rng = np.random.default_rng(seed)
     verts = np.asarray(domain.vertices)
     lo, hi = verts.min(axis=0), verts.max(axis=0)
-    pts: list[np.ndarray] = []
+    pts = np.empty((count, 2))
+    placed = 0
     for _ in range(attempts):
         p = rng.uniform(lo, hi)
         if domain.boundary_distance(p) < radius:
             continue
-        if all(np.hypot(*(p - q)) >= 2 * radius + clearance for q in pts):
-            pts.append(p)
-            if len(pts) == count:
-                return np.array(pts)
+        if placed == 0 or bool(np.all(np.hypot(pts[:placed, 0] - p[0],
+                                               pts[:placed, 1] - p[1]) >= spacing)):
+            pts[placed] = p
+            placed += 1
+            if placed == count:
+                return pts
     raise ScenarioError(f'robots.count: could not place {count} robots of radius {radius} '
                         f'without overlap in the domain')
+
+
+def packing_bound(domain: ConvexDomain, spacing: float) -> int:
+    """An upper bound of how many points at least ``spacing`` [m] apart a convex domain can
+    hold (Groemer: area / (sqrt(3)/2 spacing^2) + perimeter / (2 spacing) + 1).
+    """
+    verts = np.asarray(domain.vertices)
+    perimeter = float(np.sum(np.hypot(*(np.roll(verts, -1, axis=0) - verts).T)))
+    return int(domain.area / (0.5 * math.sqrt(3.0) * spacing ** 2) +
+               perimeter / (2.0 * spacing) + 1.0)
