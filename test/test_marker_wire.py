@@ -135,21 +135,30 @@ def swarm(n, seed):
 
 @pytest.mark.parametrize('avoidance', [False, True])
 def test_the_swarms_arrays_are_rclpys(avoidance):
-    """Robots (disk, heading, label, radii, cell, centroid), DELETEs of leavers, the domain
+    """Robots (disk, heading, label, radii, cell, centroid), silent ones (DELETEs), the domain
     and the density's rings, at N = 100.
     """
-    robots, left = swarm(100, 5).frame()
-    assert len(robots) == 100 and not left
-    markers = swarm_markers(robots, [100, 101], frame_id='world', stamp=2.5,
+    view = swarm(100, 5)
+    robots, went_silent = view.frame()
+    assert len(robots) == 100 and not went_silent
+    view.newest += 10.0                            # every robot silent, then robot 7 back
+    silent, went_silent = view.frame()
+    assert len(went_silent) == 100 and all(r.silent for r in silent)
+    assert view.add_state(7, 'robot_7', 'world', 1.0, 1.0, 0.0, 0.0, 0.0, 0.08, view.newest)
+    back = next(r for r in view.frame()[0] if r.robot_id == 7)
+    assert back.revived and not back.silent
+    markers = swarm_markers([*robots, *silent[:50], back], frame_id='world', stamp=2.5,
                             world=world_markers(DOMAIN, DENSITY, 'world'), avoidance=avoidance,
                             repulsion_radius=0.2, detection_radius=0.3)
     array = assert_is_rclpys(markers)
     kinds = {(m.ns, m.type, m.action) for m in array.markers}
     assert ('robot_7', Marker.TEXT_VIEW_FACING, Marker.ADD) in kinds
-    assert ('robot_101', Marker.CYLINDER, Marker.DELETE) in kinds
+    assert ('robot_7', Marker.CYLINDER, Marker.DELETE) in kinds
+    assert ('robot_42', Marker.LINE_STRIP, Marker.ADD) in kinds        # its obstacle's ring
     assert ('density', Marker.LINE_STRIP, Marker.ADD) in kinds
     assert any(m.points for m in array.markers if m.ns == 'density')
-    assert (sum(m.id == 5 and m.action == Marker.ADD for m in array.markers) == 100) == avoidance
+    rings = sum(m.id == 5 and m.action == Marker.ADD for m in array.markers)
+    assert rings == (101 if avoidance else 0)                 # the live ones and robot 7
 
 
 @pytest.mark.parametrize('field, value', [('id', 2**31), ('color', (0.0, 0.0, 1e39, 1.0)),

@@ -25,9 +25,9 @@ CELL = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
 WORLD = world_markers(DOMAIN, DENSITY, 'world')
 
 
-def drawn(robots, left, world=WORLD, **kw):
+def drawn(robots, world=WORLD, **kw):
     """The MarkerArray a subscriber receives: swarm_markers through their bytes."""
-    return deserialize_message(encode_marker_array(swarm_markers(robots, left, world=world, **kw)),
+    return deserialize_message(encode_marker_array(swarm_markers(robots, world=world, **kw)),
                                MarkerArray)
 
 
@@ -75,33 +75,55 @@ def test_an_older_state_does_not_replace_a_newer_one():
     assert v.frame()[0][0].state.x == 1.0
 
 
-def test_a_silent_robot_leaves_once_and_comes_back_with_a_fresh_state():
+def test_a_silent_robot_stays_drawn_as_the_obstacle_its_team_keeps_clear_of():
+    v = view()
+    good_state(v, 0, t=1.0)
+    good_state(v, 1, t=1.0, x=1.0, v=0.1)               # heading 0.3 rad at 0.1 m/s
+    v.add_status(1, 'world', CELL, (0.5, 0.5), 1.0)
+    good_state(v, 0, t=1.6)
+    robots, went_silent = v.frame()
+    assert went_silent == [1] and [(r.robot_id, r.silent) for r in robots] == [(0, False),
+                                                                              (1, True)]
+    silent = robots[1]
+    assert silent.cell is None and (silent.state.x, silent.state.y) == (1.0, 0.5)
+    # the disk through where it was heard and where it was predicted 0.5 s on (5 cm ahead)
+    ahead = (1.0 + 0.05 * math.cos(0.3), 0.5 + 0.05 * math.sin(0.3))
+    ob = silent.obstacle
+    assert math.isclose(ob.radius, 0.08 + 0.025, rel_tol=1e-6)
+    assert math.isclose(ob.x, (1.0 + ahead[0]) / 2) and math.isclose(ob.y, (0.5 + ahead[1]) / 2)
+    assert v.frame()[1] == []                             # reported once, still drawn
+    assert [r.silent for r in v.frame()[0]] == [False, True]
+    good_state(v, 1, t=1.7)
+    robots, _ = v.frame()
+    assert [(r.robot_id, r.silent, r.revived) for r in robots] == [(0, False, False),
+                                                                   (1, False, True)]
+    assert [r.revived for r in v.frame()[0]] == [False, False]
+
+
+def test_markers_of_a_robot_have_fixed_ids_and_a_silent_one_is_grey():
     v = view()
     good_state(v, 0, t=1.0)
     good_state(v, 1, t=1.0)
-    good_state(v, 0, t=1.6)
-    robots, left = v.frame()
-    assert [r.robot_id for r in robots] == [0] and left == [1]
-    assert v.frame()[1] == []                             # reported once
-    good_state(v, 1, t=1.7)
-    assert [r.robot_id for r in v.frame()[0]] == [0, 1]
-
-
-def test_markers_of_a_robot_have_fixed_ids_and_a_leaver_gets_deletes():
-    v = view()
-    good_state(v, 0)
-    good_state(v, 1)
+    good_state(v, 2, t=0.2)
     v.add_status(0, 'world', CELL, (0.5, 0.5), 1.0)
     robots, _ = v.frame()
-    array = drawn(robots, [2], frame_id='world', stamp=1.0, avoidance=True,
+    array = drawn(robots, frame_id='world', stamp=1.0, avoidance=True,
                   repulsion_radius=0.2, detection_radius=0.3)
     by_ns = {}
     for m in array.markers:
         by_ns.setdefault((m.ns, m.action), set()).add(m.id)
         assert m.header.frame_id == 'world'
-    assert by_ns[('robot_0', Marker.ADD)] == set(ROBOT_IDS.values())
-    assert by_ns[('robot_1', Marker.ADD)] == set(ROBOT_IDS.values()) - {2, 3, 4}  # no cell
-    assert by_ns[('robot_2', Marker.DELETE)] == set(ROBOT_IDS.values())
+    live = set(ROBOT_IDS.values()) - {ROBOT_IDS['obstacle']}
+    assert by_ns[('robot_0', Marker.ADD)] == live
+    assert by_ns[('robot_1', Marker.ADD)] == live - {2, 3, 4}                      # no cell
+    assert ('robot_0', Marker.DELETE) not in by_ns
+    # robot 2 is silent: a grey disk, its label and the obstacle's ring; nothing of a live one
+    assert by_ns[('robot_2', Marker.ADD)] == {0, 7, 8}
+    assert by_ns[('robot_2', Marker.DELETE)] == {1, 2, 3, 4, 5, 6}
+    disk = next(m for m in array.markers if m.ns == 'robot_2' and m.id == 0)
+    assert disk.color.r == disk.color.g == disk.color.b
+    label = next(m for m in array.markers if m.ns == 'robot_2' and m.id == 7)
+    assert label.text == '2 (silent)'
     assert by_ns[('density', Marker.ADD)] == {0, 1, 2, 100, 101, 102}
     rings = {m.id: m for m in array.markers if m.ns == 'robot_0' and m.id in (5, 6)}
     centre = np.array([0.5, 0.5])
@@ -109,7 +131,7 @@ def test_markers_of_a_robot_have_fixed_ids_and_a_leaver_gets_deletes():
         at = rings[mid].pose.position
         pts = np.array([(p.x + at.x, p.y + at.y) for p in rings[mid].points])
         assert np.allclose(np.hypot(*(pts - centre).T), r)
-    off = drawn(robots, [], frame_id='world', stamp=1.0, avoidance=False,
+    off = drawn(robots, frame_id='world', stamp=1.0, avoidance=False,
                 repulsion_radius=0.2, detection_radius=0.3)
     assert not {(m.ns, m.id) for m in off.markers} & {('robot_0', 5), ('robot_0', 6)}
 
@@ -158,10 +180,10 @@ def test_the_world_drawn_once_gives_the_arrays_a_fresh_drawing_gives():
         if t < 1.5:
             good_state(v, 1, t=t)
         v.add_status(0, 'world', CELL, (0.5, t / 4), t)
-        robots, left = v.frame()
+        robots, went_silent = v.frame()
         kwargs = dict(frame_id='world', stamp=t, avoidance=True, repulsion_radius=0.2,
                       detection_radius=0.3)
-        fresh = drawn(robots, left, world=world_markers(DOMAIN, DENSITY, 'world', t), **kwargs)
-        reused = drawn(robots, left, **kwargs)
+        fresh = drawn(robots, world=world_markers(DOMAIN, DENSITY, 'world', t), **kwargs)
+        reused = drawn(robots, **kwargs)
         assert reused == fresh, t
-    assert left == [1]                                 # the last array deleted robot 1
+    assert went_silent == [1]                          # the last array drew robot 1 silent

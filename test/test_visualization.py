@@ -2,7 +2,8 @@
 recorder's rosbags path) and the animation made from that bag.
 
 One short run of three robots with avoidance serves every assertion; robot_1 is killed at
-t = 1 s, so it must leave the markers with a DELETE. The run is served live (--live) to a
+t = 1 s, so once it is silent it must be drawn grey with the obstacle its team keeps clear
+of, its live markers deleted. The run is served live (--live) to a
 WebSocket client speaking Foxglove's protocol while it runs.
 """
 
@@ -196,7 +197,7 @@ def test_every_robot_has_a_disk_its_cell_from_status_and_its_centroid(run, recor
 
 
 @pytest.mark.ros
-def test_marker_ids_are_stable_and_a_robot_that_leaves_gets_a_delete(recorded):
+def test_marker_ids_are_stable_and_a_silent_robot_is_drawn_grey_where_it_was(recorded):
     arrays, _, states = recorded
     kinds = {}
     ids = defaultdict(list)
@@ -209,19 +210,28 @@ def test_marker_ids_are_stable_and_a_robot_that_leaves_gets_a_delete(recorded):
                 continue
             assert kinds.setdefault((m.ns, m.id), m.type) == m.type   # same marker, same id
             robot_ids[m.ns].add(m.id)
-            assert m.ns not in deleted_at, f'{m.ns} drawn after its DELETE'
         for ns, found in robot_ids.items():
             if ns.startswith('robot_') and 2 in found:
                 ids[ns].append(frozenset(found))
     for ns in ('robot_0', 'robot_2'):
         assert len(set(ids[ns])) == 1, set(ids[ns])                 # the same ids every time
+    live = set(ids['robot_0'][0])
     assert set(deleted_at) == {'robot_1'}
     k = deleted_at['robot_1']
-    deletes = {m.id for m in arrays[k] if m.ns == 'robot_1' and m.action == MARKER['DELETE']}
-    assert deletes == set(ids['robot_0'][0])                         # every id it had
-    assert k > 0 and any(m.ns == 'robot_1' for m in arrays[k - 1])  # it was drawn before
+    assert k > 0 and any(m.ns == 'robot_1' and m.id == 2 for m in arrays[k - 1])  # it had a cell
     last_state = max(t for i, t in states if i == 1)
     assert stamp(arrays[k][0].header) > last_state                  # after it fell silent
+    for markers in arrays[k:]:     # from then on: a grey disk, its label, the obstacle's ring
+        mine = [m for m in markers if m.ns == 'robot_1']
+        assert {m.id for m in mine if m.action == MARKER['DELETE']} == live - {0, 7}
+        added = {m.id: m for m in mine if m.action != MARKER['DELETE']}
+        assert set(added) == {0, 7, 8}
+        assert added[0].color.r == added[0].color.g == added[0].color.b
+        assert added[7].text == '1 (silent)'
+        disk, ring = added[0].pose.position, added[8].pose.position
+        assert math.hypot(ring.x - disk.x, ring.y - disk.y) < 0.05    # round where it stood
+        radius = max(math.hypot(q.x, q.y) for q in added[8].points)
+        assert radius >= added[0].scale.x / 2 - 1e-9                  # and at least its body
 
 
 @pytest.fixture(scope='module')

@@ -1,11 +1,12 @@
 """visualization_msgs markers of the swarm (RViz, Foxglove), from a :class:`SwarmView` frame.
 
 Every robot has the namespace ``robot_<i>`` with fixed ids (:data:`ROBOT_IDS`), so a marker
-is replaced in place from one array to the next; a robot that left gets a DELETE for each of
-its ids. The density (its centres and 1- and 2-sigma ellipses) is in the namespace
-``density``, the domain's boundary in ``domain``. Every marker is in the world frame of the
-odometry; a robot's markers carry the stamp of the state (disk, heading) or of the status
-(cell, centroid) they show.
+is replaced in place from one array to the next; a robot gone silent is a grey disk where it
+was last heard, with a grey ring round the obstacle its team keeps clear of (id ``obstacle``),
+and a DELETE for its markers of a live robot. The density (its centres and 1- and 2-sigma
+ellipses) is in the namespace ``density``, the domain's boundary in ``domain``. Every marker
+is in the world frame of the odometry; a robot's markers carry the stamp of the state (disk,
+heading) or of the status (cell, centroid) they show.
 
 The markers are plain :class:`~coverage_sim.view.marker_wire.MarkerFields` records, published as
 CDR bytes by :func:`~coverage_sim.view.marker_wire.encode_marker_array` (building and converting
@@ -48,7 +49,12 @@ from coverage_sim.view.swarm_view import (
 
 #: Marker ids inside a robot's namespace.
 ROBOT_IDS = {'disk': 0, 'heading': 1, 'cell': 2, 'centroid': 3, 'to_centroid': 4,
-             'detection': 5, 'repulsion': 6, 'label': 7}
+             'detection': 5, 'repulsion': 6, 'label': 7, 'obstacle': 8}
+#: The ids a live robot has and a silent one has not, and the converse.
+LIVE_ONLY = ('heading', 'cell', 'centroid', 'to_centroid', 'detection', 'repulsion')
+SILENT_ONLY = ('obstacle',)
+#: The colour of a silent robot.
+SILENT_GREY = (0.55, 0.55, 0.55)
 #: Height of a robot's disk [m] (a flat cylinder) and width of lines [m].
 DISK_HEIGHT = 0.02
 LINE_WIDTH = 0.01
@@ -74,8 +80,11 @@ def _ring(radius: float) -> tuple[XYZ, ...]:
 def robot_markers(robot: RobotFrame, frame_id: str, avoidance: bool,
                   repulsion_radius: float, detection_radius: float) -> list[MarkerFields]:
     """The markers of one robot: disk, heading, label and (avoidance) its two radii from its
-    state; its cell, centroid and the line to it from its status, once it has one.
+    state; its cell, centroid and the line to it from its status, once it has one. Of a
+    silent robot: :func:`silent_markers`.
     """
+    if robot.silent:
+        return silent_markers(robot, frame_id)
     ns = robot_name(robot.robot_id)
     rgb = robot_colour(robot.robot_id)
     s = robot.state
@@ -94,6 +103,8 @@ def robot_markers(robot: RobotFrame, frame_id: str, avoidance: bool,
                      position=(s.x, s.y + 1.3 * s.radius, 0.05),
                      scale=(LINE_WIDTH, LINE_WIDTH, 0.06), color=_colour((0.0, 0.0, 0.0)),
                      text=str(robot.robot_id))]
+    if robot.revived:
+        out += delete_markers(robot.robot_id, frame_id, s.stamp, SILENT_ONLY)
     if avoidance:
         for key, r, alpha in (('detection', detection_radius, 0.35),
                               ('repulsion', repulsion_radius, 0.7)):
@@ -115,11 +126,35 @@ def robot_markers(robot: RobotFrame, frame_id: str, avoidance: bool,
     return out
 
 
-def delete_markers(robot_id: int, frame_id: str, stamp: float) -> list[MarkerFields]:
-    """A DELETE for every marker id of a robot that left."""
+def silent_markers(robot: RobotFrame, frame_id: str) -> list[MarkerFields]:
+    """The markers of a silent robot: a grey disk where it was last heard, its label, a grey
+    ring round the obstacle its team keeps clear of, and a DELETE for the rest of its ids.
+    """
+    ns = robot_name(robot.robot_id)
+    s = robot.state
+    kept = robot.obstacle or s
+    stamp = split_seconds(s.stamp)
+    return [
+        MarkerFields(stamp, frame_id, ns, ROBOT_IDS['disk'], CYLINDER,
+                     position=(s.x, s.y, DISK_HEIGHT / 2),
+                     scale=(2 * s.radius, 2 * s.radius, DISK_HEIGHT),
+                     color=_colour(SILENT_GREY, 0.6)),
+        MarkerFields(stamp, frame_id, ns, ROBOT_IDS['label'], TEXT_VIEW_FACING,
+                     position=(s.x, s.y + 1.3 * s.radius, 0.05),
+                     scale=(LINE_WIDTH, LINE_WIDTH, 0.06), color=_colour((0.3, 0.3, 0.3)),
+                     text=f'{robot.robot_id} (silent)'),
+        MarkerFields(split_seconds(kept.stamp), frame_id, ns, ROBOT_IDS['obstacle'], LINE_STRIP,
+                     position=(kept.x, kept.y, 0.0), scale=_LINE,
+                     color=_colour(SILENT_GREY, 0.9), points=_ring(kept.radius)),
+        *delete_markers(robot.robot_id, frame_id, s.stamp, LIVE_ONLY)]
+
+
+def delete_markers(robot_id: int, frame_id: str, stamp: float,
+                   names: Sequence[str]) -> list[MarkerFields]:
+    """A DELETE for each of the marker ``names`` (keys of :data:`ROBOT_IDS`) of a robot."""
     at = split_seconds(stamp)
-    return [MarkerFields(at, frame_id, robot_name(robot_id), mid, CYLINDER, DELETE, scale=_LINE)
-            for mid in ROBOT_IDS.values()]
+    return [MarkerFields(at, frame_id, robot_name(robot_id), ROBOT_IDS[name], CYLINDER, DELETE,
+                         scale=_LINE) for name in names]
 
 
 def world_markers(domain: ConvexDomain, density: Density, frame_id: str,
@@ -145,16 +180,14 @@ def world_markers(domain: ConvexDomain, density: Density, frame_id: str,
     return out
 
 
-def swarm_markers(robots: Sequence[RobotFrame], left: Sequence[int], *, frame_id: str,
-                  stamp: float, world: Sequence[MarkerFields], avoidance: bool,
-                  repulsion_radius: float, detection_radius: float) -> list[MarkerFields]:
+def swarm_markers(robots: Sequence[RobotFrame], *, frame_id: str, stamp: float,
+                  world: Sequence[MarkerFields], avoidance: bool, repulsion_radius: float,
+                  detection_radius: float) -> list[MarkerFields]:
     """The markers of one MarkerArray: the ``world`` (from :func:`world_markers`, drawn once)
-    stamped ``stamp``, every robot's markers, and DELETEs for those that ``left``.
+    stamped ``stamp`` and every robot's markers (live or silent).
     """
     at = split_seconds(stamp)
     markers = [m._replace(stamp=at) for m in world]
     for robot in robots:
         markers += robot_markers(robot, frame_id, avoidance, repulsion_radius, detection_radius)
-    for robot_id in left:
-        markers += delete_markers(robot_id, frame_id, stamp)
     return markers

@@ -1,5 +1,5 @@
 """What the swarm looks like, free of ROS: the latest accepted state and cell of every robot,
-who has left, colours per robot and the outlines that markers and animations draw.
+who has gone silent, colours per robot and the outlines that markers and animations draw.
 
 The visualization node (:mod:`coverage_sim.view.visualizer_node`) feeds it what the agents
 publish and turns :meth:`SwarmView.frame` into visualization_msgs markers
@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coverage_agents.core.density import Density
+from coverage_agents.core.state import RobotState, silent_robot
 from coverage_agents.core.validation import StateBounds, motion_problem, state_problem
 
 Point = tuple[float, float]
@@ -79,13 +80,17 @@ def density_rings(density: Density, scales: Sequence[float] = (1.0, 2.0)
 
 @dataclass(frozen=True)
 class StateView:
-    """An accepted AgentState: pose [m, rad] in the world frame, radius [m], stamp [s]."""
+    """An accepted AgentState: pose [m, rad] in the world frame, radius [m], stamp [s],
+    body velocities [m/s, rad/s].
+    """
 
     x: float
     y: float
     theta: float
     radius: float
     stamp: float
+    v: float = 0.0
+    w: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -99,11 +104,18 @@ class CellView:
 
 @dataclass(frozen=True)
 class RobotFrame:
-    """What to draw of one robot: its state and (once it published one) its cell."""
+    """What to draw of one robot: its state and (once it published one) its cell. A robot
+    gone ``silent`` is drawn where it was last heard, with the ``obstacle`` its team keeps
+    clear of (:func:`coverage_agents.core.state.silent_robot`), and no cell; ``revived``: the
+    first frame of a robot heard again after it was silent.
+    """
 
     robot_id: int
     state: StateView
     cell: CellView | None
+    silent: bool = False
+    obstacle: StateView | None = None
+    revived: bool = False
 
 
 @dataclass
@@ -117,9 +129,11 @@ class SwarmView:
     the robot's last accepted state no faster than ``speed_limit`` [m/s]
     (:func:`~coverage_agents.core.validation.motion_problem`). Anything
     else is counted in ``rejected`` with its reason in ``last_rejection`` and draws nothing.
-    A robot has left when its newest state is ``stale_after`` [s] older than the newest
-    state of any robot: the swarm's own time, so a viewer that lags behind the clock
-    (its queue of states backing up on a loaded machine) does not take everyone for gone.
+    A robot is silent when its newest state is ``stale_after`` [s] older than the newest
+    state of any robot (the swarm's own time, so a viewer that lags behind the clock, its
+    queue of states backing up on a loaded machine, does not take everyone for silent): its
+    body still stands in the arena, and its team keeps clear of it, as the agents do with
+    the same bound (their ``staleness``).
     """
 
     frame_id: str
@@ -132,6 +146,7 @@ class SwarmView:
     newest: float = -math.inf
     states: dict[int, StateView] = field(default_factory=dict)
     cells: dict[int, CellView] = field(default_factory=dict)
+    silent: set[int] = field(default_factory=set)
 
     def reject(self, why: str) -> bool:
         """Count a message that is not drawn (``why``: the reason); False."""
@@ -165,7 +180,7 @@ class SwarmView:
                                      self.speed_limit)
             if problem is not None:
                 return self.reject(f'robot {robot_id}: {problem}')
-        self.states[robot_id] = StateView(x, y, theta, radius, stamp)
+        self.states[robot_id] = StateView(x, y, theta, radius, stamp, v, w)
         self.newest = max(self.newest, stamp)
         return True
 
@@ -189,15 +204,26 @@ class SwarmView:
         return True
 
     def frame(self) -> tuple[list[RobotFrame], list[int]]:
-        """(the robots to draw, sorted by id; the ids that have left since the last call).
+        """(the robots to draw, sorted by id; the ids that went silent since the last call).
 
-        A robot that has left is forgotten, so it is reported once; it is drawn again when
-        a fresh state of it arrives.
+        A silent robot is drawn without its cell, where it was last heard and with the
+        obstacle its team keeps clear of; it is reported once, and drawn as before when a
+        fresh state of it arrives.
         """
-        left = sorted(i for i, s in self.states.items()
-                      if self.newest - s.stamp > self.stale_after)
-        for i in left:
-            del self.states[i]
-            self.cells.pop(i, None)
-        robots = [RobotFrame(i, self.states[i], self.cells.get(i)) for i in sorted(self.states)]
-        return robots, left
+        robots = []
+        went_silent = []
+        for i in sorted(self.states):
+            s = self.states[i]
+            if self.newest - s.stamp <= self.stale_after:
+                revived = i in self.silent
+                self.silent.discard(i)
+                robots.append(RobotFrame(i, s, self.cells.get(i), revived=revived))
+                continue
+            if i not in self.silent:
+                self.silent.add(i)
+                went_silent.append(i)
+            kept = silent_robot(RobotState(i, s.x, s.y, s.theta, s.v, s.w, s.radius, s.stamp),
+                                self.stale_after, self.newest)
+            robots.append(RobotFrame(i, s, None, silent=True, obstacle=StateView(
+                kept.x, kept.y, kept.theta, kept.radius, kept.stamp)))
+        return robots, went_silent

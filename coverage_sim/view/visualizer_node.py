@@ -53,8 +53,9 @@ SHARED = ('frame_id', 'radius', 'avoidance', 'repulsion_radius', 'detection_radi
           'density_horizon', *DENSITY_PARAMETERS)
 PARAMETERS = {
     'marker_rate': (10.0, 'Marker arrays published per second (on the node clock), > 0.'),
-    'stale_after': (0.0, 'A robot whose newest state is older than this [s] has left and its '
-                         "markers are deleted; 0 means the agents' staleness."),
+    'stale_after': (0.0, 'A robot whose newest state is older than this [s] is silent: drawn '
+                         'grey where it was last heard, with the obstacle its team keeps '
+                         "clear of; 0 means the agents' staleness."),
     'expected_robots': EXTRA_PARAMETERS['expected_robots'],
     **AUTH_PARAMETERS,
 }
@@ -167,21 +168,22 @@ class Visualizer(Node):
         return None
 
     def on_timer(self) -> None:
-        """Publish the markers of every robot, and DELETEs for those that left."""
+        """Publish the markers of every robot, live or silent."""
         now = self.get_clock().now().nanoseconds * 1e-9
         density = self.densities.in_force(now).at(now)
         if density is not self.drawn:
             self.world = world_markers(self.config.domain, density, self.config.frame_id,
                                        drawn_before=len(self.drawn.components))
             self.drawn = density
-        robots, left = self.view.frame()
-        for robot_id in left:
-            self.get_logger().info(f'robot {robot_id} left (its newest state is more than '
-                                   f"{self.view.stale_after} s older than the swarm's); its "
-                                   f'markers are deleted')
+        robots, went_silent = self.view.frame()
+        for robot_id in went_silent:
+            self.get_logger().info(f'robot {robot_id} is silent (its newest state is more than '
+                                   f"{self.view.stale_after} s older than the swarm's); drawn "
+                                   f'grey where it was last heard, with the obstacle its team '
+                                   f'keeps clear of')
         cfg = self.config
         self.pub.publish(encode_marker_array(swarm_markers(
-            robots, left, frame_id=cfg.frame_id, stamp=now, world=self.world,
+            robots, frame_id=cfg.frame_id, stamp=now, world=self.world,
             avoidance=cfg.avoidance, repulsion_radius=cfg.repulsion_radius,
             detection_radius=cfg.detection_radius)))
         self.published += 1
