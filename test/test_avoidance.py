@@ -295,3 +295,35 @@ def test_the_steering_memo_keys_on_the_uncertainty_of_the_positions(mode):
         assert memo.steer(*args, spread=spread) == fresh
     assert stage().steer(*args, spread=0.01) != exact   # the case tells spreads apart
     assert memo.steer(*args) is memo.steer(*args, spread=0.0)
+
+
+def test_a_neighbours_broadcast_drift_widens_the_pairs_margin_in_both_modes():
+    # With event-triggered broadcasts a team mate's predicted state may be as far as the
+    # drift threshold from its own estimate: the pair keeps that much more, an edge does not.
+    from coverage_agents.core.agent_core import AgentCore
+    from coverage_agents.core.avoidance import margins
+
+    def stage(mode, drift):
+        return AgentCore(agent_config({
+            'avoidance': mode, 'radius': 0.13, 'repulsion_radius': 0.338,
+            'detection_radius': 0.39, 'broadcast_drift': [drift, 0.02, 0.01, 0.05],
+            'broadcast_heartbeat': 0.25})).avoidance
+
+    every_tick = stage('barrier', 0.0).config
+    assert margins(every_tick, 0.0) == (0.0, 0.0)
+    drifting = stage('barrier', 0.02).config
+    assert margins(drifting, 0.0) == (0.02, 0.0)
+    z = drifting.safety_sigmas
+    assert margins(drifting, 0.003) == pytest.approx((z * math.sqrt(2) * 0.003 + 0.02, z * 0.003))
+    # 1 cm beyond the barrier's contact distance, heading at the neighbour: free to go on
+    # when its states come every tick, stopped when they may be 2 cm off
+    gap = 2 * 0.13 + drifting.barrier_margin + 0.01
+    args = ((0.5, 0.5), 0.0, 0.2, [(0.5 + gap, 0.5)])
+    for drift, moving in ((0.0, True), (0.02, False)):
+        barrier = stage('barrier', drift)
+        steer = barrier.steer((0.5, 0.5), 0.0, 0, (1.5, 0.5), args[3], [1])
+        v, _ = barrier.filter(*args, steer)
+        assert (v > 0.0) == moving, (drift, v)
+    # the potential repels from farther off
+    near = ((0.5, 0.5), 0.0, 0, (1.5, 0.5), [(0.5 + 0.3, 0.5)], [1])
+    assert stage(True, 0.02).steer(*near).gradient != stage(True, 0.0).steer(*near).gradient

@@ -161,12 +161,15 @@ def margins(config: AgentConfig, spread: float) -> tuple[float, float]:
     """How much farther [m] than without uncertainty a robot keeps (pair, edge): a pair's
     relative position has the standard deviation sqrt(2) ``spread`` (two estimates, the
     neighbour's as uncertain as one's own), an edge is exact, so ``safety_sigmas`` times
-    those; (0, 0) for exact positions.
+    those; and with event-triggered broadcasts a neighbour's predicted state may be as far
+    as its drift threshold from its own estimate (``broadcast.position``; a team broadcasts
+    by one policy), which the pair's margin adds. (0, 0) for exact positions sent every tick.
     """
+    drift = config.broadcast.position
     if not spread > 0.0:
-        return 0.0, 0.0
+        return (drift, 0.0) if drift > 0.0 else (0.0, 0.0)
     z = config.safety_sigmas
-    return z * math.sqrt(2.0) * spread, z * spread
+    return z * math.sqrt(2.0) * spread + drift, z * spread
 
 
 def detected(position: Sequence[float], others: Sequence[Sequence[float]],
