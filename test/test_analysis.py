@@ -155,3 +155,23 @@ def test_analysing_a_run_again_keeps_what_the_run_measured(recorded, tmp_path):
         assert result[key] == before[key], key
     assert json.loads((again / 'summary.json').read_text())['wall_time_s'] == \
         before['wall_time_s']
+
+
+def test_the_lateness_of_commands_is_told_per_second_and_after_the_start():
+    from coverage_sim.record.analysis import START_UP_S, lateness_summary
+    assert lateness_summary([]) == {} and lateness_summary([(0.0, 0, 0)]) == {}
+    # 4 robots at 20 Hz: 10 late commands in the first second, 2 at t = 3.5 s, none after
+    series = []
+    for tick in range(121):
+        t = tick / 20
+        expected = 4 * tick
+        late = min(10, 4 * tick) + (2 if t >= 3.5 else 0)
+        series.append((t, expected, expected - late))
+    out = lateness_summary(series)
+    assert out['commands_late_by_second'] == [10, 0, 0, 2, 0, 0, 0]
+    assert out['within_one_period'] == (480 - 12) / 480
+    start = next(e - w for t, e, w in series if t >= START_UP_S)   # the counts at 3 s
+    assert start == 10
+    assert out['within_one_period_from_start_up'] == pytest.approx(
+        (480 - 12 - (240 - 10)) / (480 - 240))
+    assert lateness_summary(series[:50])['within_one_period_from_start_up'] is None

@@ -115,6 +115,12 @@ def test_realtime_mode_runs_and_converges(tmp_path):
     assert summary['mode'] == 'realtime'
     assert summary['mse_final'] < summary['mse_initial'] / 100
     assert 0.5 < summary['real_time_factor'] < 1.5
+    # the commands' lateness over time, from the simulator's running counts in the bag
+    late = read_bag(out).sim_status['lateness']
+    assert summary['within_one_period'] == late['within_period'] / late['expected']
+    assert sum(summary['commands_late_by_second']) == late['expected'] - late['within_period']
+    assert len(summary['commands_late_by_second']) in (6, 7)   # seconds 0-5 (and the last tick)
+    assert 0.0 <= summary['within_one_period_from_start_up'] <= 1.0
 
 
 @pytest.mark.parametrize('override, field', [

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -127,6 +127,9 @@ class RunData:
     verified: bool = False
     #: states of the bag that passed every check (with the key)
     states_accepted: int = 0
+    #: from each /coverage/sim_status in order: (sim time [s], commands expected so far,
+    #: commands within one period so far), the simulator's running counts in real time
+    lateness_series: list[tuple[float, int, int]] = field(default_factory=list)
 
 
 def bag_messages(path: Path, topics: set[str] | None = None
@@ -249,6 +252,7 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None,
                 check.keep_tags(measurement_kind if topic == ODOMETRY_TAGS_TOPIC else TWIST, raw)
     messages, _, _ = bag_messages(path, wanted | {SIM_STATUS_TOPIC})
     last_status: dict[str, Any] = {}
+    lateness: list[tuple[float, int, int]] = []
     for topic, msgtype, raw in messages:
         try:
             msg = store.deserialize_cdr(raw, msgtype)
@@ -259,6 +263,8 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None,
             status = status_dict(msg)
             dropped_at[status['tick']] = status['dropped']
             last_status = status
+            late = status['lateness']
+            lateness.append((status['t'], late['expected'], late['within_period']))
             continue
         if errors is not None and topic in measured:
             if check.authentic(topic, measured[topic], raw):
@@ -297,6 +303,7 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None,
     return RunData(scenario=scenario, t=np.array(complete) / rate, states=states, torques=tq,
                    topic_counts=counts, warnings=warnings, live=live, rejected=check.rejected,
                    sim_status=last_status, velocity_commands=vel, densities=densities,
+                   lateness_series=lateness,
                    density_reports=reports, verified=key is not None,
                    states_accepted=check.states_accepted,
                    sensing=None if errors is None else errors.summary(odom))
@@ -698,6 +705,7 @@ def summary(data: RunData, metrics: Metrics, **extra: Any) -> dict[str, Any]:
         'messages': message_counts(data),
     }
     out.update(metrics.motion.summary())
+    out.update(lateness_summary(data.lateness_series))
     if data.sensing is not None:
         out['sensing'] = data.sensing
     if metrics.switches or data.densities:
@@ -709,6 +717,42 @@ def summary(data: RunData, metrics: Metrics, **extra: Any) -> dict[str, Any]:
                                                data.scenario.period)
     out.update(extra)
     return out
+
+
+#: [s] of sim time: the first seconds of a real-time run, when every robot starts moving at
+#: once, against the rest (``within_one_period_from_start_up``).
+START_UP_S = 3.0
+
+
+def lateness_summary(series: Sequence[tuple[float, int, int]]) -> dict[str, Any]:
+    """From the simulator's running counts of commands (:attr:`RunData.lateness_series`;
+    real time): ``within_one_period`` (the share of the commands expected that came within
+    one period), ``within_one_period_from_start_up`` (the same over the commands expected
+    from START_UP_S on; None when the run is shorter) and ``commands_late_by_second`` (per
+    second of sim time, the commands expected that did not come within one period). Empty
+    when no command was expected (lockstep, or no status).
+    """
+    if not series or series[-1][1] <= 0:
+        return {}
+    by_second: list[int] = []
+    late_before = 0
+    at_start_up: tuple[int, int] | None = None
+    for t, expected, within in series:
+        second = max(0, int(math.floor(t)))
+        while len(by_second) <= second:
+            by_second.append(0)
+        late = expected - within
+        by_second[second] += late - late_before
+        late_before = late
+        if at_start_up is None and t >= START_UP_S:
+            at_start_up = (expected, within)
+    _, expected, within = series[-1]
+    later = None
+    if at_start_up is not None and expected > at_start_up[0]:
+        later = (within - at_start_up[1]) / (expected - at_start_up[0])
+    return {'within_one_period': within / expected,
+            'within_one_period_from_start_up': later,
+            'commands_late_by_second': by_second}
 
 
 def message_counts(data: RunData) -> dict[str, dict[str, int | None]]:

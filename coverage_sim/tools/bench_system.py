@@ -235,7 +235,7 @@ def table_realtime(out: Path, sizes: Sequence[tuple[int, int]], duration: float,
     """``case`` on the wall clock: timing, lateness and safety, per N, K and seed; a size that
     fails is named under the table (RuntimeError when every one fails).
     """
-    from coverage_sim.record.analysis import read_bag
+    from coverage_sim.record.analysis import START_UP_S, lateness_summary, read_bag
     rows = []
     failed = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -250,11 +250,14 @@ def table_realtime(out: Path, sizes: Sequence[tuple[int, int]], duration: float,
                     continue
                 late = data.sim_status.get('lateness', {})
                 expected = max(1, int(late.get('expected', 0)))
+                later = lateness_summary(data.lateness_series).get(
+                    'within_one_period_from_start_up')
                 rec_s = run_receptions(s) / max(s['simulation_wall_time_s'], 1e-9)
                 rows.append([n, 'one per robot' if k == 1 else f'container K={k}', seed,
                              s['real_time_factor'], 1e3 * late.get('p50_s', math.nan),
                              1e3 * late.get('p99_s', math.nan), 1e3 * late.get('max_s', math.nan),
                              late.get('within_period', 0) / expected,
+                             math.nan if later is None else later,
                              data.sim_status.get('command_timeouts'),
                              data.sim_status.get('ticks_behind'), s['collisions'],
                              s['boundary_exits'], s['mse_final'],
@@ -266,12 +269,16 @@ def table_realtime(out: Path, sizes: Sequence[tuple[int, int]], duration: float,
     return write_table(out, 'realtime', ['N', 'mode', 'seed', 'real_time_factor',
                                          'lateness_p50_ms', 'lateness_p99_ms',
                                          'lateness_max_ms', 'within_one_period',
-                                         'command_timeouts', 'ticks_behind', 'collisions',
+                                         f'within_from_{START_UP_S:g}s', 'command_timeouts',
+                                         'ticks_behind', 'collisions',
                                          'boundary_exits', 'mse_final', 'max_abs_w',
                                          'receptions_per_s', 'of_ceiling', 'all_cpu_ms_tick',
                                          'killed_at_stop'], rows,
                        f'7. Real time, {case}, {duration} s on the wall clock (lateness: '
-                       f'from the odometry to its command at the simulator, wall ms)',
+                       f'from the odometry to its command at the simulator, wall ms; '
+                       f'within_from_{START_UP_S:g}s: the share within one period of the '
+                       f'commands from t = {START_UP_S:g} s on, when the start, every robot '
+                       f'moving at once, is over)',
                        ''.join(f'Not measured: {f}\n' for f in failed))
 
 
