@@ -160,18 +160,20 @@ def test_analysing_a_run_again_keeps_what_the_run_measured(recorded, tmp_path):
 def test_the_lateness_of_commands_is_told_per_second_and_after_the_start():
     from coverage_sim.record.analysis import START_UP_S, lateness_summary
     assert lateness_summary([]) == {} and lateness_summary([(0.0, 0, 0)]) == {}
-    # 4 robots at 20 Hz: 10 late commands in the first second, 2 at t = 3.5 s, none after
+    # 4 robots at 20 Hz, as the simulator counts: a status expects the commands of its own
+    # tick (but the last one's: the simulator ends), which come before the next one, within
+    # one period but for the late ones: 10 in the first second, 2 at t = 3.5 s
+    late_ticks = {2: 4, 3: 4, 4: 2, 70: 2}
     series = []
+    within = 0
     for tick in range(121):
-        t = tick / 20
-        expected = 4 * tick
-        late = min(10, 4 * tick) + (2 if t >= 3.5 else 0)
-        series.append((t, expected, expected - late))
+        if tick:
+            within += 4 - late_ticks.get(tick - 1, 0)
+        series.append((tick / 20, 4 * min(tick + 1, 120), within))
     out = lateness_summary(series)
     assert out['commands_late_by_second'] == [10, 0, 0, 2, 0, 0, 0]
     assert out['within_one_period'] == (480 - 12) / 480
-    start = next(e - w for t, e, w in series if t >= START_UP_S)   # the counts at 3 s
-    assert start == 10
-    assert out['within_one_period_from_start_up'] == pytest.approx(
-        (480 - 12 - (240 - 10)) / (480 - 240))
+    # from 3 s on: the commands due from tick 60 on, of which 2 late
+    assert START_UP_S == 3.0
+    assert out['within_one_period_from_start_up'] == (240 - 2) / 240
     assert lateness_summary(series[:50])['within_one_period_from_start_up'] is None

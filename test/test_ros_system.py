@@ -116,7 +116,10 @@ def test_realtime_mode_runs_and_converges(tmp_path):
     assert summary['mse_final'] < summary['mse_initial'] / 100
     assert 0.5 < summary['real_time_factor'] < 1.5
     # the commands' lateness over time, from the simulator's running counts in the bag
-    late = read_bag(out).sim_status['lateness']
+    status = read_bag(out).sim_status
+    late = status['lateness']
+    # every tick asks each robot for a command but the last (the simulator ends after it)
+    assert late['expected'] == 4 * (status['published_ticks'] - 1)
     assert summary['within_one_period'] == late['within_period'] / late['expected']
     assert sum(summary['commands_late_by_second']) == late['expected'] - late['within_period']
     assert len(summary['commands_late_by_second']) in (6, 7)   # seconds 0-5 (and the last tick)

@@ -727,25 +727,31 @@ START_UP_S = 3.0
 def lateness_summary(series: Sequence[tuple[float, int, int]]) -> dict[str, Any]:
     """From the simulator's running counts of commands (:attr:`RunData.lateness_series`;
     real time): ``within_one_period`` (the share of the commands expected that came within
-    one period), ``within_one_period_from_start_up`` (the same over the commands expected
-    from START_UP_S on; None when the run is shorter) and ``commands_late_by_second`` (per
-    second of sim time, the commands expected that did not come within one period). Empty
-    when no command was expected (lockstep, or no status).
+    one period), ``within_one_period_from_start_up`` (the same over the commands due from
+    START_UP_S on; None when the run is shorter) and ``commands_late_by_second`` (per second
+    of sim time, the commands due that did not come within one period). A status counts the
+    commands of its own tick as expected, and they are still on their way: up to the last
+    status, the commands due are the ones expected by the status before. Empty when no
+    command was expected (lockstep, or no status).
     """
     if not series or series[-1][1] <= 0:
         return {}
     by_second: list[int] = []
     late_before = 0
     at_start_up: tuple[int, int] | None = None
-    for t, expected, within in series:
+    due = 0
+    for j, (t, expected, within) in enumerate(series):
+        if j == len(series) - 1:
+            due = expected                 # the end: every command is in, or late
         second = max(0, int(math.floor(t)))
         while len(by_second) <= second:
             by_second.append(0)
-        late = expected - within
+        late = due - within
         by_second[second] += late - late_before
         late_before = late
         if at_start_up is None and t >= START_UP_S:
-            at_start_up = (expected, within)
+            at_start_up = (due, within)
+        due = expected
     _, expected, within = series[-1]
     later = None
     if at_start_up is not None and expected > at_start_up[0]:

@@ -49,12 +49,14 @@ class SimOutput:
             self.get_logger().info(f't={t:.2f} s: {new_c} new collision(s)',
                                    throttle_duration_sec=1.0)
         self.publish_measurements(t)
-        self.commands_expected += int((self.live & self.asked).sum())
+        final = self.duration > 0 and t >= self.duration - 1e-9
+        if not final:   # the answers to the last tick come after the simulator has ended
+            self.commands_expected += int((self.live & self.asked).sum())
         self.status_pub.publish(self.status_message(stamp))
         if self.mode == 'lockstep':
             self.barrier_tick = self.tick
             self.barrier_timer.reset()
-        if self.duration > 0 and t >= self.duration - 1e-9:
+        if final:
             self.get_logger().info(f'reached {self.duration} s sim time: done')
             end_process(self, 0)
         elif self.mode == 'lockstep' and not self.asked.any():
