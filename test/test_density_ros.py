@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import time
 
@@ -115,7 +116,13 @@ def test_a_density_sent_by_hand_reaches_every_agent_of_a_real_time_run(tmp_path)
             proc.wait()
     assert sent.returncode == 0, sent.stdout + sent.stderr
     assert 'sim time (/clock)' in sent.stdout and 'ros2 topic pub' in sent.stdout
-    assert 'sent to 7 reader(s)' in sent.stdout      # 5 agents, the recorder, the visualizer
+    # 5 agents, the recorder and the visualizer read it. It is sent once the readers the graph
+    # shows are matched, and a new participant may not see every one yet (it saw 5 of 7 for
+    # a second beside a busy loop and a second test): the others match during the writer's
+    # keep-alive and get it then (transient local). That every agent used it and the bag has
+    # it is checked below.
+    readers = int(re.search(r'sent to (\d+) reader\(s\)', sent.stdout).group(1))
+    assert 1 <= readers <= 7, sent.stdout
     assert proc.returncode == 0, output
     summary = json.loads((out / 'summary.json').read_text())
     (switch,) = summary['density_switches']
