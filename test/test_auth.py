@@ -282,6 +282,24 @@ def test_a_state_stamped_far_ahead_buys_no_time_to_move_in():
     assert table.admit(robot(5, 1.6, 1.0, 5.0))[2] == 'implausible'
 
 
+def test_with_noisy_measurements_a_correction_of_an_estimate_is_not_taken_for_a_jump():
+    from coverage_agents.core.config import agent_config
+    from coverage_agents.core.validation import MOTION_SLACK, NOISE_SIGMAS
+
+    exact = agent_config({'robot_id': 0})
+    noisy = agent_config({'robot_id': 0, 'position_noise': 0.01})
+    assert exact.motion_slack == MOTION_SLACK
+    assert noisy.motion_slack == pytest.approx(MOTION_SLACK + NOISE_SIGMAS * 0.01)
+    # a robot at rest whose estimate is corrected by 8 cm between two of its states
+    for config, kind in ((exact, 'implausible'), (noisy, '')):
+        table = NeighbourTable(20.0, 0.5, speed_limit=0.2, slack=config.motion_slack)
+        table.newest_odometry = 1.0
+        table.admit(robot(5, 1.0, 1.0, 1.0))
+        assert table.admit(robot(5, 1.08, 1.0, 1.0001))[2] == kind
+        # a ghost in a corner is a jump whatever the noise
+        assert table.admit(robot(5, 0.05, 0.05, 1.05))[2] == 'implausible'
+
+
 def test_without_suspects_the_table_keeps_the_newest_state_as_it_always_did():
     table = NeighbourTable(20.0, 0.5, speed_limit=0.2)
     table.newest_odometry = 2.0

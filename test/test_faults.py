@@ -262,12 +262,19 @@ def test_sigterm_to_the_recorder_loses_nothing(tmp_path):
 
 
 def test_twenty_percent_state_loss_in_realtime_still_converges(tmp_path):
-    # below 1e-4 from t = 2.6 s on (seed 4, drop seed 1)
+    # A settled robot broadcasts a heartbeat every 0.25 s; a neighbour unheard for four of
+    # them (1 s, the run's staleness) counts as gone and its cell is taken over until it is
+    # heard again. At 20 % loss that happens about once per run (0.2^4 of a pair's
+    # heartbeats), for a few ticks: MSE below 1e-4 from t = 4 s on at 97.5-100 % of the ticks
+    # (9 network seeds), final MSE 1.6e-6 to 7.5e-5.
     out, _ = run(tmp_path, 'loss', '--duration', '8', '--mode', 'realtime',
                  '--set', 'network.drop_probability=0.2', '--set', 'network.seed=1')
     summary = json.loads((out / 'summary.json').read_text())
-    assert summary['mse_final'] < 1e-4
     assert summary['mse_final'] < summary['mse_initial'] / 1000
+    rows = np.genfromtxt(out / 'metrics.csv', delimiter=',', names=True)   # every tick
+    settled = rows['mse_m2'][rows['t_s'] >= 4.0]
+    assert len(settled) == 81
+    assert np.mean(settled < 1e-4) >= 0.9 and settled.max() < 1e-3
 
 
 class Probe(GraphNode):

@@ -18,7 +18,7 @@ from coverage_agents.core.dynamics import DriveModel
 from coverage_agents.core.estimation import SensorModel
 from coverage_agents.core.geometry import ConvexDomain
 from coverage_agents.core.integration import METHODS
-from coverage_agents.core.validation import StateBounds
+from coverage_agents.core.validation import StateBounds, motion_slack
 
 #: name -> (default, description). Types follow the defaults (float, int, bool, str, list).
 AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
@@ -194,6 +194,13 @@ class AgentConfig:
         bound max_speed_accepted (a received state faster than it is impossible).
         """
         return self.v_max if self.v_max > 0.0 else self.bounds.max_speed
+
+    @property
+    def motion_slack(self) -> float:
+        """[m] what two states of one robot may differ by beyond its speed limit (round-off
+        and, with noisy measurements, the errors of two estimates; :func:`motion_slack`).
+        """
+        return motion_slack(self.sensors.position)
 
 
 #: What a robot takes as its command, and the topic (in its namespace) it takes it on.

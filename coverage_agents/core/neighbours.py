@@ -39,17 +39,19 @@ class NeighbourTable:
     """The newest kept state of each robot, its control tick, the phantoms of suspect robots,
     and the newest odometry stamp of the agents using the table (one agent, or all of a
     container's, which share one table), against which states from the future are told.
-    ``speed_limit`` [m/s] is the fastest a robot of the team moves.
+    ``speed_limit`` [m/s] is the fastest a robot of the team moves, ``slack`` [m] what two of
+    its states may differ by beyond it (:func:`~coverage_agents.core.validation.motion_slack`).
     """
 
     def __init__(self, control_rate: float, staleness: float,
-                 speed_limit: float = math.inf) -> None:
+                 speed_limit: float = math.inf, slack: float = MOTION_SLACK) -> None:
         self.states: dict[int, RobotState] = {}
         self.ticks: dict[int, int] = {}
         self.rate = control_rate
         self.horizon = 10.0 * staleness   # [s] ahead of the newest odometry: the future
         self.newest_odometry = -math.inf
         self.speed_limit = speed_limit
+        self.slack = slack
         self.phantoms: dict[int, RobotState] = {}
         self.evidence: dict[int, float] = {}   # suspect robot -> stamp of the latest evidence
         self._snapshot: list[RobotState] | None = None
@@ -85,7 +87,7 @@ class NeighbourTable:
         if self.newest_odometry > -math.inf:
             stamp = min(stamp, self.newest_odometry + LEAD_PERIODS / self.rate)
         return motion_problem(known.x, known.y, known.stamp, state.x, state.y, stamp,
-                              self.speed_limit)
+                              self.speed_limit, self.slack)
 
     def admit(self, state: RobotState, replayed: bool = False) -> tuple[int | None, str, str]:
         """Take a verified state of another robot: (its tick, '', '') when it is kept as that
@@ -114,7 +116,7 @@ class NeighbourTable:
         if tick is None:
             return None, f'agent state of robot {robot_id} older than the one known', OLDER
         if known is not None and self.suspect(robot_id) and \
-                math.hypot(state.x - known.x, state.y - known.y) > MOTION_SLACK:
+                math.hypot(state.x - known.x, state.y - known.y) > self.slack:
             # Of a suspect robot, two signers may alternate within the speed bound: the
             # position the new state replaces stays an obstacle too.
             self.keep_phantom(known)
@@ -141,7 +143,7 @@ class NeighbourTable:
         slots = [PHANTOM_BASE * (k + 1) + robot_id for k in range(PHANTOMS_PER_ROBOT)]
         track = next((s for s in slots if s in self.phantoms and motion_problem(
             self.phantoms[s].x, self.phantoms[s].y, self.phantoms[s].stamp, state.x, state.y,
-            state.stamp, self.speed_limit) is None), None)
+            state.stamp, self.speed_limit, self.slack) is None), None)
         if track is not None and self.phantoms[track].stamp > state.stamp:
             return
         if track is None:

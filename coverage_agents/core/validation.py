@@ -24,6 +24,17 @@ MAX_ABS_HEADING = 4.0 * math.pi
 #: hundredth of the bound between two of its states (s3: v_max 0.2 m/s, 1 cm per tick).
 MOTION_MARGIN = 1.5
 MOTION_SLACK = 0.05
+#: With noisy measurements two states of one robot are its estimates, each off by up to a few
+#: standard deviations of the measured position: the slack grows by NOISE_SIGMAS of them, so
+#: a correction of an estimate is never taken for a jump (:func:`motion_slack`).
+NOISE_SIGMAS = 6.0
+
+
+def motion_slack(position_noise: float) -> float:
+    """The slack [m] of :func:`motion_problem` for a team whose measured positions have the
+    standard deviation ``position_noise`` [m] per coordinate (0: exact poses, MOTION_SLACK).
+    """
+    return MOTION_SLACK + NOISE_SIGMAS * position_noise
 
 
 @dataclass(frozen=True)
@@ -119,14 +130,15 @@ def received_state_problem(msg: StateFields, frame_id: str, bounds: StateBounds,
 
 
 def motion_problem(x0: float, y0: float, t0: float, x1: float, y1: float, t1: float,
-                   speed_limit: float) -> str | None:
+                   speed_limit: float, slack: float = MOTION_SLACK) -> str | None:
     """None when a robot at (x0, y0) [m] at t0 [s] can be at (x1, y1) at t1 (either order)
-    moving at most ``speed_limit`` [m/s] (MOTION_MARGIN, MOTION_SLACK), else what it would
-    have done (a phrase with the distance, the time and the limit). Never raises.
+    moving at most ``speed_limit`` [m/s] (MOTION_MARGIN; ``slack`` [m], :func:`motion_slack`),
+    else what it would have done (a phrase with the distance, the time and the limit). Never
+    raises.
     """
     distance = math.hypot(x1 - x0, y1 - y0)
     dt = abs(t1 - t0)
-    if distance <= MOTION_MARGIN * speed_limit * dt + MOTION_SLACK:
+    if distance <= MOTION_MARGIN * speed_limit * dt + slack:
         return None
     return (f'a move of {distance:.3g} m in {dt:.3g} s, faster than its speed limit '
             f'{speed_limit:.3g} m/s')

@@ -58,7 +58,7 @@ class NeighbourIntake:
         self.dropped_states = 0
         # The container replaces it with the table all its agents share.
         self.table = NeighbourTable(self.config.control_rate, self.config.staleness,
-                                    self.config.speed_limit)
+                                    self.config.speed_limit, self.config.motion_slack)
         # The states this agent published, by stamp: its own echoes, whenever they arrive,
         # are not another robot claiming its id (bounded: the last OWN_ECHO_TICKS ticks).
         self.own_published: collections.OrderedDict[float, tuple[float, float]] = \

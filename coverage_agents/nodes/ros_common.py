@@ -155,6 +155,22 @@ def end_process(node: Any, code: int) -> None:
         stop.set_result(code)
 
 
+def _flush(nodes: list[Any]) -> None:
+    """Let the readers acknowledge what the nodes published, for at most FLUSH_TIMEOUT: a
+    node that ends by itself (the simulator after its last tick) hands its last samples to
+    the asynchronous sender.
+    """
+    import time
+
+    from rclpy.duration import Duration
+    deadline = time.monotonic() + FLUSH_TIMEOUT
+    for n in nodes:
+        for pub in list(n.publishers):
+            left = deadline - time.monotonic()
+            if left > 0:
+                pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+
+
 def run_node(factory: Any, label: str, args: list[str] | None = None,
              on_exit: Any = None) -> int:
     """The Jazzy main() of every node: init, spin, shut down; returns the exit code.
@@ -177,7 +193,6 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     import faulthandler
     import os
     import sys
-    import time
 
     import rclpy
     from rclpy.exceptions import ParameterException
@@ -231,15 +246,7 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
         if nodes and on_exit is not None:
             on_exit(nodes[0])
         if code == 0 and rclpy.ok():
-            # A node that ends by itself (the simulator after its last tick) hands its last
-            # samples to the asynchronous sender: let the readers acknowledge them first.
-            from rclpy.duration import Duration
-            deadline = time.monotonic() + FLUSH_TIMEOUT
-            for n in nodes:
-                for pub in list(n.publishers):
-                    left = deadline - time.monotonic()
-                    if left > 0:
-                        pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+            _flush(nodes)
         # Nothing is lost from here on: a hang is cut short (SHUTDOWN_GRACE), with the stack
         # of every thread in the log. faulthandler's watchdog is a C thread: it fires even
         # when the main thread waits in native code holding the GIL.

@@ -202,6 +202,48 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None,
         path = path / 'bag'
     if not path.is_dir():
         raise BagError(f'{path}: no such bag directory')
+    scenario, counts, warnings = _bag_scenario(path, scenario_file)
+    n = scenario.n_robots
+    truth = 'odom' if scenario.sensing.exact else 'ground_truth'   # the simulator's truth
+    missing = [f'/robot_{i}/{truth}' for i in range(n) if f'/robot_{i}/{truth}' not in counts]
+    if missing:
+        raise BagError(f'{path}: missing topics {missing}')
+    check = SampleCheck(scenario, key)
+    if key is not None:
+        _check_signed(path, scenario, check)
+    samples = _BagSamples(scenario, check, truth)
+    samples.read(path)
+    if not samples.odom:
+        raise BagError(f'{path}: no odometry recorded')
+    ticks = sorted({k for k, _ in samples.odom})
+    complete = [k for k in ticks if all((k, i) in samples.odom for i in range(n))]
+    if len(complete) < len(ticks):
+        warnings.append(f"{path}: {len(ticks) - len(complete)} tick(s) without every robot's "
+                        f'odometry left out')
+    states = np.array([[samples.odom[(k, i)] for i in range(n)] for k in complete])
+    tq, vel = command_arrays(scenario.command_interface, np.array(
+        [[samples.commands.get((k, i), (math.nan, math.nan)) for i in range(n)]
+         for k in complete]))
+    live = np.ones((len(complete), n), dtype=bool)
+    for row, k in enumerate(complete):
+        live[row, samples.dropped_at.get(k, [])] = False
+    densities, reports = (read_densities(path, scenario, check)
+                          if DENSITY_TOPIC in counts else (None, {}))
+    errors = samples.errors
+    return RunData(scenario=scenario, t=np.array(complete) / scenario.control_rate,
+                   states=states, torques=tq, topic_counts=counts, warnings=warnings,
+                   live=live, rejected=check.rejected, sim_status=samples.last_status,
+                   velocity_commands=vel, densities=densities,
+                   lateness_series=samples.lateness, density_reports=reports,
+                   verified=key is not None, states_accepted=check.states_accepted,
+                   sensing=None if errors is None else errors.summary(samples.odom))
+
+
+def _bag_scenario(path: Path, scenario_file: str | Path | None
+                  ) -> tuple[Scenario, dict[str, int], list[str]]:
+    """The scenario of a bag (its own, or ``scenario_file``), the bag's message count per
+    topic and the warnings of reading it.
+    """
     store = coverage_typestore()
     scenario_msgs, counts, warnings = bag_messages(path, {SCENARIO_TOPIC})
     scenario_text = None
@@ -212,101 +254,106 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None,
         if scenario_text is not None and yaml.safe_load(scenario_text) != given:
             warnings.append(f'{path}: the bag recorded another scenario than {scenario_file}; '
                             f'using {scenario_file}')
-        scenario = load_scenario(given)
-    elif scenario_text is None:
+        return load_scenario(given), counts, warnings
+    if scenario_text is None:
         raise BagError(f'{path}: no {SCENARIO_TOPIC} message; the bag does not say which '
                        f'scenario it recorded (give it with --scenario FILE)')
-    else:
-        scenario = load_scenario(yaml.safe_load(scenario_text))
-    n = scenario.n_robots
-    # The truth: the simulator's odometry, or with a sensing model its ground truth.
+    return load_scenario(yaml.safe_load(scenario_text)), counts, warnings
+
+
+def _measurement_kind(scenario: Scenario) -> bytes:
+    """What the robots' drivers sign their measurements as (odometry or a motion-capture
+    pose).
+    """
     sensed = not scenario.sensing.exact
-    truth = 'ground_truth' if sensed else 'odom'
-    missing = [f'/robot_{i}/{truth}' for i in range(n) if f'/robot_{i}/{truth}' not in counts]
-    if missing:
-        raise BagError(f'{path}: missing topics {missing}')
-    measured = {f'/robot_{i}/{POSE_TOPICS[scenario.sensing.pose_output]}': i
-                for i in range(n)} if sensed else {}
-    errors = SensingErrors(scenario.control_rate) if sensed else None
-    rate = scenario.control_rate
-    odom: dict[tuple[int, int], tuple[float, ...]] = {}
-    commands: dict[tuple[int, int], tuple[float, float]] = {}
-    interface = scenario.command_interface
-    wanted = {f'/robot_{i}/{truth}' for i in range(n)} | \
-        {command_topic(i, interface) for i in range(n)} | set(measured)
-    if sensed:
-        wanted.add(STATES_TOPIC)
-    dropped_at: dict[int, list[int]] = {}
-    check = SampleCheck(scenario, key)
-    measurement_kind = POSE if sensed and scenario.sensing.pose_output == 'pose' else ODOMETRY
-    if key is not None:
-        tag_topics = {ODOMETRY_TAGS_TOPIC} | {f'/robot_{i}/{COMMAND_TAGS_TOPIC}' for i in range(n)}
-        records, _, _ = timed_bag_messages(path, {STATES_TOPIC, STATUS_TOPIC} | tag_topics)
-        for topic, _, log_time, raw in records:
-            check.start(log_time // 1000)
-            if topic == STATES_TOPIC:
-                check.agent_state(raw, log_time // 1000)
-            elif topic == STATUS_TOPIC:
-                check.agent_status(raw, log_time // 1000)
-            else:
-                check.keep_tags(measurement_kind if topic == ODOMETRY_TAGS_TOPIC else TWIST, raw)
-    messages, _, _ = bag_messages(path, wanted | {SIM_STATUS_TOPIC})
-    last_status: dict[str, Any] = {}
-    lateness: list[tuple[float, int, int]] = []
-    for topic, msgtype, raw in messages:
-        try:
-            msg = store.deserialize_cdr(raw, msgtype)
-        except Exception:  # noqa: BLE001 - any decoding failure: a malformed sample
-            check.reject(topic, 'malformed')
-            continue
+    return POSE if sensed and scenario.sensing.pose_output == 'pose' else ODOMETRY
+
+
+def _check_signed(path: Path, scenario: Scenario, check: SampleCheck) -> None:
+    """Check the bag's states and statuses with the key in their order of reception, and
+    keep the tags of the measurements and velocity commands for :meth:`SampleCheck.authentic`.
+    """
+    n = scenario.n_robots
+    tag_topics = {ODOMETRY_TAGS_TOPIC} | {f'/robot_{i}/{COMMAND_TAGS_TOPIC}' for i in range(n)}
+    records, _, _ = timed_bag_messages(path, {STATES_TOPIC, STATUS_TOPIC} | tag_topics)
+    kind = _measurement_kind(scenario)
+    for topic, _, log_time, raw in records:
+        check.start(log_time // 1000)
+        if topic == STATES_TOPIC:
+            check.agent_state(raw, log_time // 1000)
+        elif topic == STATUS_TOPIC:
+            check.agent_status(raw, log_time // 1000)
+        else:
+            check.keep_tags(kind if topic == ODOMETRY_TAGS_TOPIC else TWIST, raw)
+
+
+class _BagSamples:
+    """The samples of one bag that :func:`read_bag` keeps, each checked: the true states
+    and the commands by (tick, robot), the simulator's status, and with a sensing model the
+    errors of the measurements and the agents' estimates.
+    """
+
+    def __init__(self, scenario: Scenario, check: SampleCheck, truth: str) -> None:
+        n = scenario.n_robots
+        self.check = check
+        self.truth = truth
+        self.interface = scenario.command_interface
+        sensed = not scenario.sensing.exact
+        self.measured = {f'/robot_{i}/{POSE_TOPICS[scenario.sensing.pose_output]}': i
+                         for i in range(n)} if sensed else {}
+        self.errors = SensingErrors(scenario.control_rate) if sensed else None
+        self.wanted = {f'/robot_{i}/{truth}' for i in range(n)} | \
+            {command_topic(i, self.interface) for i in range(n)} | set(self.measured)
+        if sensed:
+            self.wanted.add(STATES_TOPIC)
+        self.odom: dict[tuple[int, int], tuple[float, ...]] = {}
+        self.commands: dict[tuple[int, int], tuple[float, float]] = {}
+        self.dropped_at: dict[int, list[int]] = {}
+        self.last_status: dict[str, Any] = {}
+        #: (sim time [s], commands expected so far, within one period so far) per status
+        self.lateness: list[tuple[float, int, int]] = []
+
+    def read(self, path: Path) -> None:
+        """Take every wanted message of the bag, in its order."""
+        store = coverage_typestore()
+        messages, _, _ = bag_messages(path, self.wanted | {SIM_STATUS_TOPIC})
+        for topic, msgtype, raw in messages:
+            try:
+                msg = store.deserialize_cdr(raw, msgtype)
+            except Exception:  # noqa: BLE001 - any decoding failure: a malformed sample
+                self.check.reject(topic, 'malformed')
+                continue
+            self.take(topic, msg, raw)
+
+    def take(self, topic: str, msg: Any, raw: bytes) -> None:
+        """One decoded message of a wanted topic (``raw``: its CDR, for its tag)."""
+        check = self.check
         if topic == SIM_STATUS_TOPIC:
             status = status_dict(msg)
-            dropped_at[status['tick']] = status['dropped']
-            last_status = status
+            self.dropped_at[status['tick']] = status['dropped']
+            self.last_status = status
             late = status['lateness']
-            lateness.append((status['t'], late['expected'], late['within_period']))
-            continue
-        if errors is not None and topic in measured:
-            if check.authentic(topic, measured[topic], raw):
-                errors.measurement(measured[topic], msg)
-            continue
-        if errors is not None and topic == STATES_TOPIC:
-            errors.estimate(msg)
-            continue
+            self.lateness.append((status['t'], late['expected'], late['within_period']))
+            return
+        if self.errors is not None and topic in self.measured:
+            if check.authentic(topic, self.measured[topic], raw):
+                self.errors.measurement(self.measured[topic], msg)
+            return
+        if self.errors is not None and topic == STATES_TOPIC:
+            self.errors.estimate(msg)
+            return
         i = int(topic.split('/')[1].split('_')[1])
         if not check.authentic(topic, i, raw):
-            continue
-        if topic.endswith(f'/{truth}'):
+            return
+        if topic.endswith(f'/{self.truth}'):
             sample = check.odometry(topic, msg)
             if sample is not None:
-                check.keep(topic, odom, (sample[0], i), sample[1])
-        else:
-            command = check.torques(topic, i, msg) if interface == 'torque' else \
-                check.velocities(topic, i, msg)
-            if command is not None:
-                check.keep(topic, commands, (command[0], i), command[1])
-    if not odom:
-        raise BagError(f'{path}: no odometry recorded')
-    ticks = sorted({k for k, _ in odom})
-    complete = [k for k in ticks if all((k, i) in odom for i in range(n))]
-    if len(complete) < len(ticks):
-        warnings.append(f"{path}: {len(ticks) - len(complete)} tick(s) without every robot's "
-                        f'odometry left out')
-    states = np.array([[odom[(k, i)] for i in range(n)] for k in complete])
-    tq, vel = command_arrays(interface, np.array(
-        [[commands.get((k, i), (math.nan, math.nan)) for i in range(n)] for k in complete]))
-    live = np.ones((len(complete), n), dtype=bool)
-    for row, k in enumerate(complete):
-        live[row, dropped_at.get(k, [])] = False
-    densities, reports = (read_densities(path, scenario, check)
-                          if DENSITY_TOPIC in counts else (None, {}))
-    return RunData(scenario=scenario, t=np.array(complete) / rate, states=states, torques=tq,
-                   topic_counts=counts, warnings=warnings, live=live, rejected=check.rejected,
-                   sim_status=last_status, velocity_commands=vel, densities=densities,
-                   lateness_series=lateness,
-                   density_reports=reports, verified=key is not None,
-                   states_accepted=check.states_accepted,
-                   sensing=None if errors is None else errors.summary(odom))
+                check.keep(topic, self.odom, (sample[0], i), sample[1])
+            return
+        command = check.torques(topic, i, msg) if self.interface == 'torque' else \
+            check.velocities(topic, i, msg)
+        if command is not None:
+            check.keep(topic, self.commands, (command[0], i), command[1])
 
 
 def read_densities(path: Path, scenario: Scenario, check: SampleCheck
@@ -448,6 +495,7 @@ class SampleCheck:
         self.verifier: Verifier | None = None
         agent = scenario.agent(0)
         self.agent_bounds, self.speed_limit = agent.bounds, agent.speed_limit
+        self.motion_slack = agent.motion_slack
         self.team_max = scenario.n_robots - 1
         self.accepted: dict[int, tuple[float, float, float]] = {}   # robot -> x, y, stamp
         self.states_accepted = 0
@@ -518,7 +566,8 @@ class SampleCheck:
             return False
         known = self.accepted.get(msg.robot_id)
         if known is not None and motion_problem(*known, msg.x, msg.y, msg.stamp,
-                                                self.speed_limit) is not None:
+                                                self.speed_limit,
+                                                self.motion_slack) is not None:
             self.reject(STATES_TOPIC, 'impossible motion')
             return False
         self.accepted[msg.robot_id] = (msg.x, msg.y, msg.stamp)

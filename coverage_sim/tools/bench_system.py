@@ -235,7 +235,7 @@ def table_realtime(out: Path, sizes: Sequence[tuple[int, int]], duration: float,
     """``case`` on the wall clock: timing, lateness and safety, per N, K and seed; a size that
     fails is named under the table (RuntimeError when every one fails).
     """
-    from coverage_sim.record.analysis import START_UP_S, lateness_summary, read_bag
+    from coverage_sim.record.analysis import START_UP_S, read_bag
     rows = []
     failed = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -250,8 +250,7 @@ def table_realtime(out: Path, sizes: Sequence[tuple[int, int]], duration: float,
                     continue
                 late = data.sim_status.get('lateness', {})
                 expected = max(1, int(late.get('expected', 0)))
-                later = lateness_summary(data.lateness_series).get(
-                    'within_one_period_from_start_up')
+                later = s.get('within_one_period_from_start_up')   # the run's summary
                 rec_s = run_receptions(s) / max(s['simulation_wall_time_s'], 1e-9)
                 rows.append([n, 'one per robot' if k == 1 else f'container K={k}', seed,
                              s['real_time_factor'], 1e3 * late.get('p50_s', math.nan),

@@ -121,6 +121,39 @@ def ros2_command(update: DensityUpdate) -> str:
             f"coverage_msgs/msg/Density '{body}'")
 
 
+def _readers_matched(node: Any, pub: Any, clock: list[float], args: argparse.Namespace,
+                     deadline: float) -> bool:
+    """Spin ``node`` until every reader of the density topic has been matched for SETTLE
+    seconds (discovery may still be finding others; a reader matched later would get the
+    density only while this writer lives) and the clock is heard if there is one, or until
+    ``deadline``; False (said on stderr) when the readers were not all matched.
+    """
+    import rclpy
+
+    from coverage_agents.nodes.ros_common import DENSITY_TOPIC
+
+    def wanted() -> int:
+        # Readers the graph shows (other nodes': this node has none of the topic).
+        return int(args.readers or max(1, node.count_subscribers(DENSITY_TOPIC)))
+    listen = time.monotonic() + CLOCK_WAIT
+    since = math.inf
+    while time.monotonic() < deadline:
+        now_wall = time.monotonic()
+        if pub.get_subscription_count() < wanted():
+            since = math.inf
+        elif since == math.inf:
+            since = now_wall
+        if now_wall - since >= SETTLE and (clock or now_wall >= listen):
+            break
+        rclpy.spin_once(node, timeout_sec=0.05)
+    if pub.get_subscription_count() < wanted():
+        print(f'coverage density: {pub.get_subscription_count()} of {wanted()} readers of '
+              f'{DENSITY_TOPIC} matched within {args.timeout} s (is the swarm running, '
+              f'with this ROS_DOMAIN_ID?)', file=sys.stderr)
+        return False
+    return True
+
+
 def publish(args: argparse.Namespace) -> int:
     """``coverage density publish``; returns the exit code."""
     try:
@@ -151,28 +184,7 @@ def publish(args: argparse.Namespace) -> int:
         pub = node.create_publisher(type(density_message(build_update(block, 0.0, 'world'))),
                                     DENSITY_TOPIC, DENSITY_QOS)
         deadline = time.monotonic() + args.timeout
-        listen = time.monotonic() + CLOCK_WAIT
-
-        def wanted() -> int:
-            # Readers the graph shows (other nodes': this node has none of the topic).
-            return args.readers or max(1, node.count_subscribers(DENSITY_TOPIC))
-        # Every reader matched (a reader matched later would get the density only while
-        # this writer lives) for SETTLE seconds (discovery may still be finding others),
-        # and the clock heard if there is one.
-        since = math.inf
-        while time.monotonic() < deadline:
-            now_wall = time.monotonic()
-            if pub.get_subscription_count() < wanted():
-                since = math.inf
-            elif since == math.inf:
-                since = now_wall
-            if now_wall - since >= SETTLE and (clock or now_wall >= listen):
-                break
-            rclpy.spin_once(node, timeout_sec=0.05)
-        if pub.get_subscription_count() < wanted():
-            print(f'coverage density: {pub.get_subscription_count()} of {wanted()} readers of '
-                  f'{DENSITY_TOPIC} matched within {args.timeout} s (is the swarm running, '
-                  f'with this ROS_DOMAIN_ID?)', file=sys.stderr)
+        if not _readers_matched(node, pub, clock, args, deadline):
             return 1
         now = clock[-1] if clock else time.time()
         stamp = args.at if args.at is not None else now + args.later

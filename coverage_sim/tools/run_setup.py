@@ -38,6 +38,12 @@ PUBLICATION_MODE = {'lockstep': 'SYNCHRONOUS', 'realtime': 'ASYNCHRONOUS'}
 #: one state per robot per heartbeat instead of one per tick; lockstep sends every tick.
 REALTIME_BROADCAST_DRIFT = (0.002, 0.02, 0.01, 0.05)
 REALTIME_BROADCAST_HEARTBEAT = 0.25
+#: [s] A real-time run's agents take a neighbour for gone (an obstacle, no generator) when
+#: nothing of it came for four heartbeats: with best-effort states a link that loses a share
+#: p of them silences a settled neighbour in a share p^4 of the heartbeats (at 20 % loss 0.16 %
+#: of them; with the agents' default 0.5 s, two heartbeats, 4 %: a 5-robot run's cells jumped
+#: about 25 times in 8 s, and the robots with them).
+REALTIME_STALENESS = 4 * REALTIME_BROADCAST_HEARTBEAT
 #: config/fastdds/localhost_many.xml: localhost discovery of up to this many processes.
 MANY_PARTICIPANTS = 100
 MANY_PROFILE = LOCALHOST_PROFILE.with_name('localhost_many.xml')
@@ -221,6 +227,7 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
     if mode == 'realtime':   # a scenario's own setting wins
         agent.setdefault('broadcast_drift', list(REALTIME_BROADCAST_DRIFT))
         agent.setdefault('broadcast_heartbeat', REALTIME_BROADCAST_HEARTBEAT)
+        agent.setdefault('staleness', REALTIME_STALENESS)
     if scenario.sensing.pose_output == 'pose' and mode == 'realtime':
         # as a motion-capture driver's writer (sensor-data QoS); lockstep needs every one
         agent['measurement_reliability'] = 'best_effort'

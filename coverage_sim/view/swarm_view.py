@@ -18,7 +18,12 @@ import numpy as np
 
 from coverage_agents.core.density import Density
 from coverage_agents.core.state import RobotState, silent_robot
-from coverage_agents.core.validation import StateBounds, motion_problem, state_problem
+from coverage_agents.core.validation import (
+    MOTION_SLACK,
+    StateBounds,
+    motion_problem,
+    state_problem,
+)
 
 Point = tuple[float, float]
 Colour = tuple[float, float, float]
@@ -113,9 +118,13 @@ class RobotFrame:
     robot_id: int
     state: StateView
     cell: CellView | None
-    silent: bool = False
     obstacle: StateView | None = None
     revived: bool = False
+
+    @property
+    def silent(self) -> bool:
+        """The robot has gone silent (it is drawn as its team's obstacle)."""
+        return self.obstacle is not None
 
 
 @dataclass
@@ -141,6 +150,7 @@ class SwarmView:
     stale_after: float
     team_size: int = 0
     speed_limit: float = math.inf
+    motion_slack: float = MOTION_SLACK  # [m] (AgentConfig.motion_slack)
     rejected: int = 0
     last_rejection: str = ''
     newest: float = -math.inf
@@ -177,7 +187,7 @@ class SwarmView:
             return self.reject(f'robot {robot_id}: a state older than the one known')
         if known is not None and self.speed_limit < math.inf:
             problem = motion_problem(known.x, known.y, known.stamp, x, y, stamp,
-                                     self.speed_limit)
+                                     self.speed_limit, self.motion_slack)
             if problem is not None:
                 return self.reject(f'robot {robot_id}: {problem}')
         self.states[robot_id] = StateView(x, y, theta, radius, stamp, v, w)
@@ -224,6 +234,6 @@ class SwarmView:
                 went_silent.append(i)
             kept = silent_robot(RobotState(i, s.x, s.y, s.theta, s.v, s.w, s.radius, s.stamp),
                                 self.stale_after, self.newest)
-            robots.append(RobotFrame(i, s, None, silent=True, obstacle=StateView(
+            robots.append(RobotFrame(i, s, None, obstacle=StateView(
                 kept.x, kept.y, kept.theta, kept.radius, kept.stamp)))
         return robots, went_silent

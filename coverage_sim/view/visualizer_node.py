@@ -86,7 +86,8 @@ class Visualizer(Node):
             self.get_logger().error(OFF_WARNING)
         self.view = SwarmView(frame_id=self.config.frame_id, bounds=self.config.bounds,
                               stale_after=stale, team_size=team,
-                              speed_limit=self.config.speed_limit)
+                              speed_limit=self.config.speed_limit,
+                              motion_slack=self.config.motion_slack)
         self.last_warning = -math.inf
         self.published = 0
         # The density in force (as the agents apply it: /coverage/density), drawn anew when

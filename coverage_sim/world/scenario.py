@@ -217,8 +217,44 @@ def apply_override(raw: dict[str, Any], item: str) -> None:
 
 
 def resolve(raw: dict[str, Any]) -> Scenario:
-    """Validate a scenario mapping and resolve it (see :func:`load_scenario`)."""
+    """Validate a scenario mapping and resolve it (see :func:`load_scenario`).
+
+    The sections are checked in the order of the file's documentation (header, domain,
+    density, robot, controller, simulator, sensing, network, robots, authentication), so a
+    scenario with several faults always names the same first one.
+    """
     _check_keys(raw, TOP_KEYS, '')
+    name, seed, duration, rate = _header(raw)
+    domain = _domain(raw)
+    density, program, static_density_cfg = _density(raw, domain)
+    robot = _robot(raw)
+    params, first = _controller(raw, robot, rate, domain, static_density_cfg)
+    program = _checked_program(program, first, duration)
+    sim = _simulator(raw, first)
+    sensing = _sensing(raw, params, rate, sim.substeps)
+    network = _network(raw)
+    xy, heading = _positions(raw, domain, robot.radius, seed)
+    authentication = _authentication(raw)
+
+    resolved = copy.deepcopy(raw)
+    resolved['seed'] = seed
+    resolved.setdefault('robots', {})['positions'] = [[float(x), float(y)] for x, y in xy]
+    resolved['robots']['count'] = len(xy)
+    return Scenario(raw=resolved, name=name, seed=seed, duration=duration, control_rate=rate,
+                    domain=domain, density=density, plant=robot.plant, radius=robot.radius,
+                    initial_poses=np.column_stack([xy, np.full(len(xy), heading)]),
+                    agent_parameters=params, mode=sim.mode, substeps=sim.substeps,
+                    barrier_timeout=sim.barrier_timeout, startup_timeout=sim.startup_timeout,
+                    realtime_factor=sim.realtime_factor, network=network,
+                    command_timeout=sim.command_timeout,
+                    max_catchup_ticks=sim.max_catchup_ticks,
+                    command_interface=robot.interface, velocity_time_constant=robot.lag,
+                    velocity_limits=robot.velocity_limits, density_program=tuple(program),
+                    authentication=authentication, sensing=sensing)
+
+
+def _header(raw: Mapping[str, Any]) -> tuple[str, int, float, float]:
+    """name, seed, duration [s] and control_rate [Hz]."""
     name = raw.get('name', 'scenario')
     if not isinstance(name, str) or not name:
         raise ScenarioError(f'name must be a non-empty string, got {name!r}')
@@ -227,28 +263,71 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     seed = int(_number(raw.get('seed', 0), 'seed', minimum=0, integer=True))
     duration = _number(_require(raw, 'duration', ''), 'duration', positive=True)
     rate = _number(_require(raw, 'control_rate', ''), 'control_rate', positive=True)
+    return name, seed, duration, rate
 
+
+def _domain(raw: Mapping[str, Any]) -> ConvexDomain:
+    """The domain section: a convex polygon."""
     domain_cfg = _require(raw, 'domain', '')
     _check_keys(domain_cfg, {'vertices'}, 'domain.')
     vertices = _require(domain_cfg, 'vertices', 'domain.')
     if not isinstance(vertices, list) or not all(isinstance(v, list) for v in vertices):
         raise ScenarioError('domain.vertices must be a list of [x, y] pairs')
     try:
-        domain = ConvexDomain.from_vertices(vertices, name='domain.vertices')
+        return ConvexDomain.from_vertices(vertices, name='domain.vertices')
     except (ValueError, TypeError) as exc:
         raise ScenarioError(str(exc)) from None
+
+
+def _density(raw: Mapping[str, Any], domain: ConvexDomain
+             ) -> tuple[Density, list[DensityUpdate], Any]:
+    """The density of t = 0, the run's program of updates (unchecked), and the density
+    section without its motion (what the agents' parameters carry); refused when it has no
+    mass over the domain.
+    """
     density_cfg = _require(raw, 'density', '')
     try:
         density, program = density_program(density_cfg, raw.get('density_schedule'))
         static_density_cfg = split_motion(density_cfg, 0.0, 'density')[0]
     except (ValueError, TypeError) as exc:
         raise ScenarioError(str(exc)) from None
-
     mass = cell_moments(domain.vertices, (0.0, 0.0), density).mass
     if not (math.isfinite(mass) and mass > 0.0):
         raise ScenarioError(f'density has zero mass over the domain (mass {mass}): every cell '
                             f'would be empty; move the components into domain.vertices')
+    return density, list(program), static_density_cfg
 
+
+@dataclass(frozen=True)
+class _Robot:
+    """The robot section: the simulated robots and how they are commanded."""
+
+    interface: str                      # torque or velocity
+    lag: float                          # [s] velocity robots' time constant
+    limit_v: float                      # [m/s] driver's |v| limit (0: none)
+    limit_w: float                      # [rad/s] driver's |w| limit (0: none)
+    numbers: dict[str, float]           # radius, mass, ... as the file (or the default) says
+    plant: DriveModel
+
+    @property
+    def radius(self) -> float:
+        """[m]"""
+        return self.numbers['radius']
+
+    @property
+    def velocity_limits(self) -> tuple[float, float]:
+        """What a velocity-commanded robot's driver accepts (inf: anything)."""
+        if self.interface != 'velocity':
+            return (math.inf, math.inf)
+        return (self.limit_v or math.inf, self.limit_w or math.inf)
+
+
+_ROBOT_DEFAULTS = {'radius': 0.08, 'mass': 1.0, 'inertia': 0.5, 'wheel_radius': 0.03,
+                   'half_wheelbase': 0.0, 'friction_v': 0.0, 'friction_w': 0.0}
+
+
+def _robot(raw: Mapping[str, Any]) -> _Robot:
+    """The robot section, checked."""
     robot = raw.get('robot', {})
     _check_keys(robot, ROBOT_KEYS | ROBOT_INTERFACE_KEYS, 'robot.')
     interface = robot.get('command_interface', 'torque')
@@ -267,46 +346,68 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     if interface == 'torque' and velocity_only:
         raise ScenarioError(f'robot.{velocity_only[0]} is for velocity-commanded robots; this '
                             f'team is torque-commanded (robot.command_interface)')
-    defaults = {'radius': 0.08, 'mass': 1.0, 'inertia': 0.5, 'wheel_radius': 0.03,
-                'half_wheelbase': 0.0, 'friction_v': 0.0, 'friction_w': 0.0}
     rp = {k: _number(robot.get(k, d), f'robot.{k}',
                      positive=k in ('radius', 'mass', 'inertia', 'wheel_radius'), minimum=0.0)
-          for k, d in defaults.items()}
-    radius = rp['radius']
+          for k, d in _ROBOT_DEFAULTS.items()}
     plant = DriveModel(mass=rp['mass'], inertia=rp['inertia'], wheel_radius=rp['wheel_radius'],
-                       half_wheelbase=rp['half_wheelbase'] or 0.85 * radius,
+                       half_wheelbase=rp['half_wheelbase'] or 0.85 * rp['radius'],
                        friction_v=rp['friction_v'], friction_w=rp['friction_w'])
+    return _Robot(interface, lag, limit_v, limit_w, rp, plant)
 
+
+def _controller(raw: Mapping[str, Any], robot: _Robot, rate: float, domain: ConvexDomain,
+                static_density_cfg: Any) -> tuple[dict[str, Any], AgentConfig]:
+    """The agents' shared parameters (the controller section over the robot's model, the
+    rate, the interface, the domain and the density) and the configuration they give.
+    """
     controller = raw.get('controller', {})
     _check_keys(controller, set(AGENT_PARAMETERS) - _CONTROLLER_FORBIDDEN, 'controller.')
-    params: dict[str, Any] = {k: rp[k] for k in ROBOT_KEYS}  # model = plant unless overridden
-    params.update(controller)
+    params: dict[str, Any] = {k: robot.numbers[k] for k in ROBOT_KEYS}  # model = plant
+    params.update(controller)                                          # unless overridden
     try:   # a scenario may say true/false; the agent's ROS parameter is the mode's name
         params['avoidance'] = avoidance_mode(params.get('avoidance', 'none'))
     except ValueError as exc:
         raise ScenarioError(f'controller.{exc}') from None
     params['control_rate'] = rate
-    params['command_interface'] = interface
-    limits = (math.inf, math.inf)
-    if interface == 'velocity':
+    params['command_interface'] = robot.interface
+    if robot.interface == 'velocity':
         # The agents clamp their commands to what the robots' drivers accept.
-        for key, limit, robot_key in (('v_max', limit_v, 'max_speed'),
-                                      ('w_max', limit_w, 'max_yaw_rate')):
+        for key, limit, robot_key in (('v_max', robot.limit_v, 'max_speed'),
+                                      ('w_max', robot.limit_w, 'max_yaw_rate')):
             wanted = params.get(key, 0.0)
             if limit > 0.0 and isinstance(wanted, (int, float)) and wanted > limit:
                 raise ScenarioError(f'controller.{key} = {wanted} exceeds robot.{robot_key} = '
                                     f'{limit}: the robots would reject the commands')
             if limit > 0.0 and not wanted:
                 params[key] = limit
-        limits = (limit_v or math.inf, limit_w or math.inf)
     params['domain_vertices'] = [float(c) for v in domain.vertices for c in v]
     params.update(density_params_from_config(static_density_cfg))
+    return params, _agent_config(params)
+
+
+def _agent_config(params: Mapping[str, Any]) -> AgentConfig:
+    """The agents' configuration, its faults named as the controller section's."""
     try:
-        first = agent_config(params)
+        return agent_config(params)
     except ValueError as exc:
         raise ScenarioError(f'controller.{exc}') from None
-    program = _checked_program(program, first, duration)
 
+
+@dataclass(frozen=True)
+class _Simulator:
+    """The simulator section, checked."""
+
+    mode: str
+    substeps: int
+    barrier_timeout: float              # [s] wall clock
+    realtime_factor: float
+    startup_timeout: float              # [s] wall clock
+    command_timeout: float              # [s] sim time
+    max_catchup_ticks: int
+
+
+def _simulator(raw: Mapping[str, Any], first: AgentConfig) -> _Simulator:
+    """The simulator section; event-triggered broadcasts (``first``) need real time."""
     sim = raw.get('simulator', {})
     _check_keys(sim, SIMULATOR_KEYS, 'simulator.')
     mode = sim.get('mode', 'lockstep')
@@ -316,17 +417,27 @@ def resolve(raw: dict[str, Any]) -> Scenario:
         raise ScenarioError('controller.broadcast_drift: event-triggered broadcasts need '
                             'simulator.mode realtime (in lockstep every robot waits for every '
                             'state of every tick)')
-    substeps = int(_number(sim.get('substeps', 10), 'simulator.substeps', minimum=1,
-                           integer=True))
-    barrier_timeout = _number(sim.get('barrier_timeout', 2.0), 'simulator.barrier_timeout',
-                              positive=True)
-    rtf = _number(sim.get('realtime_factor', 1.0), 'simulator.realtime_factor', positive=True)
-    startup = _number(sim.get('startup_timeout', 60.0), 'simulator.startup_timeout',
-                      positive=True)
-    command_timeout = _number(sim.get('command_timeout', 0.0), 'simulator.command_timeout',
-                              minimum=0.0)
-    catchup = int(_number(sim.get('max_catchup_ticks', 5), 'simulator.max_catchup_ticks',
-                          minimum=1, integer=True))
+    return _Simulator(
+        mode=mode,
+        substeps=int(_number(sim.get('substeps', 10), 'simulator.substeps', minimum=1,
+                             integer=True)),
+        barrier_timeout=_number(sim.get('barrier_timeout', 2.0), 'simulator.barrier_timeout',
+                                positive=True),
+        realtime_factor=_number(sim.get('realtime_factor', 1.0), 'simulator.realtime_factor',
+                                positive=True),
+        startup_timeout=_number(sim.get('startup_timeout', 60.0), 'simulator.startup_timeout',
+                                positive=True),
+        command_timeout=_number(sim.get('command_timeout', 0.0), 'simulator.command_timeout',
+                                minimum=0.0),
+        max_catchup_ticks=int(_number(sim.get('max_catchup_ticks', 5),
+                                      'simulator.max_catchup_ticks', minimum=1, integer=True)))
+
+
+def _sensing(raw: Mapping[str, Any], params: dict[str, Any], rate: float,
+             substeps: int) -> SensingConfig:
+    """The sensing section; with a sensor model the agents' parameters get its noise (unless
+    the controller section sets its own), latency and pose input (``params`` updated).
+    """
     try:
         sensing = sensing_config(raw.get('sensing'), rate, substeps)
     except ValueError as exc:
@@ -336,11 +447,12 @@ def resolve(raw: dict[str, Any]) -> Scenario:
             params.setdefault(key, getattr(sensing, key))
         params['measurement_latency'] = sensing.latency
         params['pose_input'] = sensing.pose_output
-        try:
-            agent_config(params)
-        except ValueError as exc:
-            raise ScenarioError(f'controller.{exc}') from None
+        _agent_config(params)
+    return sensing
 
+
+def _network(raw: Mapping[str, Any]) -> dict[str, float]:
+    """The network section (fault injection on the reception of states)."""
     net = raw.get('network', {})
     _check_keys(net, NETWORK_KEYS, 'network.')
     network = {'drop_probability': _number(net.get('drop_probability', 0.0),
@@ -350,7 +462,14 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     if network['drop_probability'] >= 1.0:
         raise ScenarioError(f'network.drop_probability must be < 1, got '
                             f'{network["drop_probability"]}')
+    return network
 
+
+def _positions(raw: Mapping[str, Any], domain: ConvexDomain, radius: float,
+               seed: int) -> tuple[np.ndarray, float]:
+    """The robots section: (n, 2) initial positions [m] (seeded random ones, or the listed
+    ones checked inside the domain and apart) and the initial heading [rad].
+    """
     robots = _require(raw, 'robots', '')
     _check_keys(robots, ROBOTS_KEYS, 'robots.')
     heading = _number(robots.get('initial_heading', math.pi / 2), 'robots.initial_heading')
@@ -359,49 +478,38 @@ def resolve(raw: dict[str, Any]) -> Scenario:
     if positions == 'random':
         count = int(_number(_require(robots, 'count', 'robots.'), 'robots.count', minimum=1,
                             integer=True))
-        xy = random_safe_positions(domain, count, radius, clearance, seed)
-    else:
-        if not isinstance(positions, list) or not positions:
-            raise ScenarioError('robots.positions must be "random" or a list of [x, y]')
-        pts = []
-        for k, p in enumerate(positions):
-            if not isinstance(p, list) or len(p) != 2:
-                raise ScenarioError(f'robots.positions[{k}] must be [x, y], got {p!r}')
-            pts.append([_number(p[0], f'robots.positions[{k}][0]'),
-                        _number(p[1], f'robots.positions[{k}][1]')])
-        xy = np.array(pts)
-        for k, p in enumerate(xy):
-            if not domain.contains(p):
-                raise ScenarioError(f'robots.positions[{k}] {list(p)} is outside the domain')
-        for i in range(len(xy)):
-            for j in range(i + 1, len(xy)):
-                if math.dist(xy[i], xy[j]) < 2 * radius:
-                    raise ScenarioError(f'robots.positions[{i}] and [{j}] overlap (distance '
-                                        f'{math.dist(xy[i], xy[j]):.4f} < 2r = {2 * radius})')
-        if 'count' in robots and robots['count'] != len(xy):
-            raise ScenarioError(f'robots.count is {robots["count"]} but robots.positions '
-                                f'lists {len(xy)}')
-    poses = np.column_stack([xy, np.full(len(xy), heading)])
+        return random_safe_positions(domain, count, radius, clearance, seed), heading
+    if not isinstance(positions, list) or not positions:
+        raise ScenarioError('robots.positions must be "random" or a list of [x, y]')
+    pts = []
+    for k, p in enumerate(positions):
+        if not isinstance(p, list) or len(p) != 2:
+            raise ScenarioError(f'robots.positions[{k}] must be [x, y], got {p!r}')
+        pts.append([_number(p[0], f'robots.positions[{k}][0]'),
+                    _number(p[1], f'robots.positions[{k}][1]')])
+    xy = np.array(pts)
+    for k, p in enumerate(xy):
+        if not domain.contains(p):
+            raise ScenarioError(f'robots.positions[{k}] {list(p)} is outside the domain')
+    for i in range(len(xy)):
+        for j in range(i + 1, len(xy)):
+            if math.dist(xy[i], xy[j]) < 2 * radius:
+                raise ScenarioError(f'robots.positions[{i}] and [{j}] overlap (distance '
+                                    f'{math.dist(xy[i], xy[j]):.4f} < 2r = {2 * radius})')
+    if 'count' in robots and robots['count'] != len(xy):
+        raise ScenarioError(f'robots.count is {robots["count"]} but robots.positions '
+                            f'lists {len(xy)}')
+    return xy, heading
 
+
+def _authentication(raw: Mapping[str, Any]) -> bool:
+    """Whether the team signs and verifies (on unless the scenario says off)."""
     authentication = raw.get('authentication', True)
     if authentication in ('on', 'off'):   # YAML 1.1 reads a bare on/off as true/false
         authentication = authentication == 'on'
     if not isinstance(authentication, bool):
         raise ScenarioError(f'authentication must be on or off, got {authentication!r}')
-
-    resolved = copy.deepcopy(raw)
-    resolved['seed'] = seed
-    resolved.setdefault('robots', {})['positions'] = [[float(x), float(y)] for x, y in xy]
-    resolved['robots']['count'] = len(xy)
-    return Scenario(raw=resolved, name=name, seed=seed, duration=duration, control_rate=rate,
-                    domain=domain, density=density, plant=plant, radius=radius,
-                    initial_poses=poses, agent_parameters=params, mode=mode, substeps=substeps,
-                    barrier_timeout=barrier_timeout, startup_timeout=startup,
-                    realtime_factor=rtf, network=network, command_timeout=command_timeout,
-                    max_catchup_ticks=catchup, command_interface=interface,
-                    velocity_time_constant=lag, velocity_limits=limits,
-                    density_program=tuple(program),
-                    authentication=authentication, sensing=sensing)
+    return authentication
 
 
 def _checked_program(program: Sequence[DensityUpdate], config: AgentConfig,
