@@ -44,6 +44,13 @@ REALTIME_BROADCAST_HEARTBEAT = 0.25
 #: of them; with the agents' default 0.5 s, two heartbeats, 4 %: a 5-robot run's cells jumped
 #: about 25 times in 8 s, and the robots with them).
 REALTIME_STALENESS = 4 * REALTIME_BROADCAST_HEARTBEAT
+#: A real-time run's estimators (a sensing model) take a commanded acceleration as known to
+#: within all of it, not a tenth: the driver applies a command from its arrival and holds the
+#: one before until then, so what was applied over a tick can differ from what the agent sent
+#: by a whole command. With a tenth, a standing robot's filter, sure its last brake stopped it,
+#: learnt from the measured speeds in about 20 s that it had not: pairs standing back to back
+#: drifted into contact at 2-7 mm/s (s3_bimodal_barrier, target noise).
+REALTIME_ACCELERATION_ERROR = 1.0
 #: config/fastdds/localhost_many.xml: localhost discovery of up to this many processes.
 MANY_PARTICIPANTS = 100
 MANY_PROFILE = LOCALHOST_PROFILE.with_name('localhost_many.xml')
@@ -228,6 +235,8 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
         agent.setdefault('broadcast_drift', list(REALTIME_BROADCAST_DRIFT))
         agent.setdefault('broadcast_heartbeat', REALTIME_BROADCAST_HEARTBEAT)
         agent.setdefault('staleness', REALTIME_STALENESS)
+        if not scenario.sensing.exact:
+            agent.setdefault('model_acceleration_error', REALTIME_ACCELERATION_ERROR)
     if scenario.sensing.pose_output == 'pose' and mode == 'realtime':
         # as a motion-capture driver's writer (sensor-data QoS); lockstep needs every one
         agent['measurement_reliability'] = 'best_effort'
