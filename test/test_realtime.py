@@ -358,6 +358,25 @@ def test_every_run_s_writers_heartbeat_every_tenth_of_a_second(monkeypatch, tmp_
     assert 'heartbeat' in fastdds_errors(broken)
 
 
+def test_a_graph_given_already_is_sized_again_for_the_run_and_a_users_profile_is_kept():
+    # A test's environment (or a parent run's) has the one-host graph of 32 processes; a run
+    # of 37 started with it must get the larger one (it kept the small one: 4 agents unmatched).
+    from coverage_sim.tools.hosts import named_profile
+    from coverage_sim.tools.run_setup import LOCALHOST_PROFILE, MANY_PROFILE, one_host_graph
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    one_host_graph(env)
+    assert (env['ROS_AUTOMATIC_DISCOVERY_RANGE'], named_profile(env)) == \
+        ('SYSTEM_DEFAULT', str(LOCALHOST_PROFILE))
+    one_host_graph(env, participants=37)
+    assert named_profile(env) == str(MANY_PROFILE)
+    one_host_graph(env, participants=5)
+    assert named_profile(env) == str(LOCALHOST_PROFILE)
+    users = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT',
+             'FASTRTPS_DEFAULT_PROFILES_FILE': '/opt/lab/fastdds.xml'}
+    one_host_graph(users, participants=37)
+    assert named_profile(users) == '/opt/lab/fastdds.xml'
+
+
 @pytest.mark.slow
 def test_more_processes_than_localhost_discovery_finds_run_with_the_profile(tmp_path):
     # 34 agents + simulator + recorder + runner = 37 processes: rmw_fastrtps' LOCALHOST

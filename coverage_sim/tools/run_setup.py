@@ -74,11 +74,14 @@ def one_host_graph(env: dict[str, str], participants: int = 0) -> None:
     rmw_fastrtps keeps the profile's transports, with localhost.xml (up to
     LOCALHOST_PARTICIPANTS processes, ``participants``) or localhost_many.xml (up to
     MANY_PARTICIPANTS; beyond, ValueError says which --robots-per-process fits). A profile
-    the user names keeps LOCALHOST as it is, up to LOCALHOST_PARTICIPANTS processes.
+    the user names keeps LOCALHOST as it is, up to LOCALHOST_PARTICIPANTS processes. An
+    ``env`` that already has a graph of this function's (a test's, a parent run's) is given
+    the one its ``participants`` need.
     """
-    if env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
-        return
     named = named_profile(env)
+    ours = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'SYSTEM_DEFAULT' and named in OWN_PROFILES
+    if env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST' and not ours:
+        return
     if named and named not in OWN_PROFILES and participants <= LOCALHOST_PARTICIPANTS:
         return
     if participants > MANY_PARTICIPANTS:
