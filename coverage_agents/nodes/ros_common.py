@@ -192,6 +192,7 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     """
     import faulthandler
     import os
+    import signal
     import sys
 
     import rclpy
@@ -213,7 +214,14 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     executor = EventsExecutor()
     nodes: list[Any] = []
     code = 0
-    signalled = False
+    # SIGINT and SIGTERM only ask the loop to stop (it looks every SPIN_TIMEOUT): raised as
+    # KeyboardInterrupt, a signal came into whatever Python code ran, also inside the
+    # executor's C++ update of its entities (a waitable's get_num_entities), which it left
+    # half done; at its destruction rclpy then aborted ("Destroying callback manager with
+    # callbacks remaining") or crashed: 5 of 40 recorders signalled as they started.
+    signals: list[int] = []
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, lambda received, _frame: signals.append(received))
     try:
         node = factory()
         nodes = [node, *getattr(node, 'hosted_nodes', [])]
@@ -221,14 +229,14 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
         for n in nodes:
             n.stop_future = stop
             executor.add_node(n)
-        while rclpy.ok():
+        while rclpy.ok() and not signals:
             executor.spin_until_future_complete(stop, timeout_sec=SPIN_TIMEOUT)
             requested = [n.exit_code for n in nodes if getattr(n, 'exit_code', None) is not None]
             if requested:
                 code = int(requested[0])
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
-        signalled = True
+        signals.append(signal.SIGINT)
     except (ValueError, ParameterException) as exc:   # a value, or a type rclpy refused
         print(f'{label}: invalid parameter: {exc}', file=sys.stderr)
         code = 2
@@ -245,13 +253,13 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
         # running, and no callback runs once the loop has ended.
         if nodes and on_exit is not None:
             on_exit(nodes[0])
-        if code == 0 and rclpy.ok():
+        if code == 0 and not signals and rclpy.ok():
             _flush(nodes)
         # Nothing is lost from here on: a hang is cut short (SHUTDOWN_GRACE), with the stack
         # of every thread in the log. faulthandler's watchdog is a C thread: it fires even
         # when the main thread waits in native code holding the GIL.
         faulthandler.dump_traceback_later(
-            SHUTDOWN_GRACE if signalled or not rclpy.ok() else SELF_END_GRACE, exit=True)
+            SHUTDOWN_GRACE if signals or not rclpy.ok() else SELF_END_GRACE, exit=True)
         executor.shutdown()
         for n in reversed(nodes):
             n.destroy_node()
