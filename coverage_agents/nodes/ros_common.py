@@ -185,8 +185,10 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     The executor is rclpy's EventsExecutor (C++): it costs 2.5x less CPU per received message
     than the SingleThreadedExecutor (DESIGN s2; ``coverage bench`` table 4). Its blocking
     ``spin()`` runs no timers and ignores SIGINT in rclpy 7.1.6; ``spin_until_future_complete``
-    with a timeout runs steady-clock timers, ends on SIGINT/SIGTERM and returns when the
-    future (completed by :func:`end_process`) is done. It handles every event in C++, where
+    with a timeout runs steady-clock timers and returns when the future (completed by
+    :func:`end_process`) is done or the timeout has passed. SIGINT and SIGTERM go to this
+    function's own handler, which only records them: the loop ends within SPIN_TIMEOUT
+    (below, why not as KeyboardInterrupt). It handles every event in C++, where
     ``spin_once`` returned to Python after each one (two context checks and a scan of the
     nodes per received message: a fifth of the recorder's CPU).
     """
