@@ -364,3 +364,10 @@ def test_the_visualizer_draws_only_states_an_agent_would_accept(tmp_path):
     text = log.read_text()
     assert 'not drawn: robot 1: non-finite x (nan)' in text
     assert '5 states or cells not drawn' not in text and '4 states or cells not drawn' in text
+
+
+def test_the_visualizer_checks_a_robots_motion_with_the_agents_bounds_and_slack():
+    # speed limit (v_max, max_speed_accepted) and the slack of the sensors' noise
+    # (AgentConfig.motion_slack): without position_noise it refused moves the agents accept
+    from coverage_sim.view.visualizer_node import SHARED
+    assert {'v_max', 'max_speed_accepted', 'position_noise'} <= set(SHARED)

@@ -50,7 +50,7 @@ from coverage_sim.view.swarm_view import SwarmView
 #: The agents' parameters the drawing needs (the same names and meanings as theirs).
 SHARED = ('frame_id', 'radius', 'avoidance', 'repulsion_radius', 'detection_radius',
           'staleness', 'max_speed_accepted', 'max_yaw_rate_accepted', 'v_max', 'domain_vertices',
-          'density_horizon', *DENSITY_PARAMETERS)
+          'density_horizon', 'position_noise', *DENSITY_PARAMETERS)
 PARAMETERS = {
     'marker_rate': (10.0, 'Marker arrays published per second (on the node clock), > 0.'),
     'stale_after': (0.0, 'A robot whose newest state is older than this [s] is silent: drawn '
