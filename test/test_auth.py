@@ -4,6 +4,7 @@ signed states come from two places (coverage_agents/messages/auth.py, core/neigh
 
 from __future__ import annotations
 
+import hmac
 import os
 import struct
 
@@ -149,6 +150,30 @@ def test_the_tag_covers_the_fields_not_the_framing():
     decoded = _state(_Reader(bytes(big), '>'))
     assert decoded == msg
     assert Verifier(key, clock=clock()).state(decoded) is None
+
+
+def test_a_tag_is_hmac_sha256_of_the_canonical_bytes_as_documented():
+    """The tag, written out from the module docstring with the standard library's HMAC (the
+    key computes it with precomputed pads), for a signed state and for secrets of any length.
+    """
+    key = new_key('t', 0, 19)
+    msg = decode_agent_state(state(signer(key)))
+
+    def text(s):
+        return struct.pack('<I', len(s.encode())) + s.encode()
+
+    body = (struct.pack('<iI', msg.sec, msg.nanosec) + text(msg.frame_id) +
+            struct.pack('<I', msg.robot_id) + text(msg.name) +
+            struct.pack('<Q6d?', msg.tick, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius,
+                        msg.impersonated))
+    head = struct.pack('<IQ', msg.robot_id, msg.sequence)
+    assert msg.tag == hmac.digest(key.secret, auth.STATE + head + body, 'sha256')[:16]
+    for size in (1, 32, 64, 65, 200):         # shorter, equal to and longer than a block
+        other = auth.TeamKey('t', 0, 19, os.urandom(size))
+        for length in (0, 7, 64, 1000):
+            data = os.urandom(length)
+            assert other.tag(auth.TORQUES, 3, 99, data) == hmac.digest(
+                other.secret, auth.TORQUES + struct.pack('<IQ', 3, 99) + data, 'sha256')[:16]
 
 
 def test_sequences_grow_across_a_restart_without_stored_state():
