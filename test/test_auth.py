@@ -4,7 +4,9 @@ signed states come from two places (coverage_agents/messages/auth.py, core/neigh
 
 from __future__ import annotations
 
+import collections
 import hmac
+import math
 import os
 import struct
 
@@ -41,6 +43,7 @@ from coverage_agents.messages.wire import (
     decode_wheel_torques,
     encode_odometry,
 )
+from coverage_agents.nodes.agent_neighbours import NeighbourIntake, neighbour_state
 
 NOW = 1_700_000_000_000_000     # [us] a receiver's wall clock
 
@@ -350,3 +353,47 @@ def test_a_phantom_is_kept_clear_of_but_cuts_no_cell():
     beside = AgentCore(config).step(own, [other, phantom])
     assert beside.cell.polygon == alone.cell.polygon          # no generator of the cell
     assert (alone.repulsing, beside.repulsing) == (0, 1)     # but repulsing: kept clear of
+
+
+class _Intake(NeighbourIntake):
+    """An agent's intake of states without its node: what it rejects is listed."""
+
+    def __init__(self, key, robot_id=3):
+        self.robot_id = robot_id
+        self.verifier = Verifier(key, clock=clock(NOW + 1_000_000))
+        self.table = NeighbourTable(20.0, 0.5, speed_limit=0.2)
+        self.own_published = collections.OrderedDict()
+        self.impersonations = 0
+        self.impersonated_at = -math.inf
+        self.first_odom_stamp = 1.0
+        self.last_odom_stamp = 2.0
+        self.own = RobotState(robot_id, 1.0, 1.0, 0.5, radius=0.13, stamp=2.0)
+        self.rejected = []
+
+    def reject(self, why, kind='invalid'):
+        self.rejected.append((why, kind))
+
+
+def test_an_impostor_of_this_robot_is_an_obstacle_unless_it_claims_its_own_disk():
+    """A correctly signed state with this robot's id that it did not send is an
+    impersonation whatever it claims; its position is kept as an obstacle (a second robot
+    may be run with this id) unless it lies within this robot's own disk, where no second
+    body can be. Its own echo is neither.
+    """
+    key = new_key('t', 0, 19)
+    intake = _Intake(key)
+    sign = signer(key)
+    intake.remember_own(2.0, intake.own)
+    intake.own_state(neighbour_state(decode_agent_state(state(sign, x=1.0, y=1.0))))
+    assert intake.impersonations == 0 and not intake.rejected          # its own echo
+    # within its own disk (5 cm from its centre, radius 0.13 m): impersonated, no obstacle
+    inside = decode_agent_state(state(sign, x=1.05, y=1.0, stamp=2.05))
+    intake.own_state(neighbour_state(inside))
+    assert intake.impersonations == 1 and intake.impersonated()
+    assert [kind for _, kind in intake.rejected] == ['impersonation']
+    assert not intake.table.phantoms and intake.table.suspects() == [3]
+    # beyond it (the two disks do not overlap): the same, and kept clear of
+    beyond = decode_agent_state(state(sign, x=1.5, y=1.0, stamp=2.1))
+    intake.own_state(neighbour_state(beyond))
+    assert intake.impersonations == 2
+    assert [(s.x, s.y) for s in intake.table.phantoms.values()] == [(1.5, 1.0)]
