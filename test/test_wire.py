@@ -13,6 +13,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from coverage_agents.messages.ros_math import from_stamp, split_seconds
 from coverage_agents.messages.wire import (
+    _Reader,
+    _status,
     decode_agent_state,
     decode_odometry,
     decode_status,
@@ -238,6 +240,7 @@ def test_encoded_coverage_status_is_rclpys(seed):
     assert (cell.tick, cell.position_error) == (reference.tick, reference.position_error)
     full = decode_status(encoded)
     assert full is not None and full == decode_status(serialize_message(m))
+    assert full == _status(_Reader(encoded, '<'))   # the fast path is the generic reader's
     assert full.cell() == cell
     for name in ('cell_mass', 'cell_cost', 'neighbour_count', 'cell_exact', 'v_desired',
                  'w_desired', 'repulsing_neighbours', 'compute_time', 'rejected_messages',

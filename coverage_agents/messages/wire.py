@@ -347,11 +347,71 @@ def _status(r: _Reader) -> StatusFields:
                         unauthenticated, implausible, int(writers), int(sequence), tag)
 
 
+_STATUS_ID = struct.Struct('<I')
+_STATUS_TICK_COUNT = struct.Struct('<QI')    # tick, vertex count
+_STATUS_CELL = struct.Struct('<6dI?')        # mass, centroid x y z, error, cost, neighbours,
+#                                              exact
+_STATUS_LAW = struct.Struct('<2dI')          # v_d, w_d, repulsing
+_STATUS_TIMING = struct.Struct('<dQI')       # compute time, rejected, braking's length
+_STATUS_AGES = struct.Struct('<3dI')         # step interval, neighbour age, density stamp,
+#                                              density changes
+_STATUS_SUSPECTS = struct.Struct('<QI')      # impersonations, suspect count
+_STATUS_COUNTS = struct.Struct('<2QI')       # rejected unauthenticated, implausible, writers
+_STATUS_SIGNED = struct.Struct('<Q16s')      # sequence, tag
+
+
+def _align8(pos: int) -> int:
+    """``pos`` moved on to the next multiple of 8 of the CDR payload (which starts at 4)."""
+    return pos + (4 - pos) % 8
+
+
+def _status_little_endian(data: bytes) -> StatusFields:
+    """A CoverageStatus in little-endian CDR with precompiled layouts (the generic reader,
+    :func:`_status`, is its reference: test_wire checks that they agree).
+    """
+    sec, nanosec, frame_id, pos = _header_little_endian(data)
+    (robot_id,) = _STATUS_ID.unpack_from(data, pos)
+    pos = _align8(pos + 4)
+    tick, count = _STATUS_TICK_COUNT.unpack_from(data, pos)
+    if count > MAX_VERTICES:
+        raise IndexError('too many vertices')
+    pos += 12
+    flat = struct.unpack_from(f'<{3 * count}f', data, pos)
+    if any(flat[k] != 0.0 for k in range(2, len(flat), 3)):
+        raise IndexError('a cell vertex with z != 0')   # the tag covers x, y only
+    pos = _align8(pos + 12 * count)
+    mass, cx, cy, cz, error, cost, neighbours, exact = _STATUS_CELL.unpack_from(data, pos)
+    if cz != 0.0:
+        raise IndexError('a centroid with z != 0')
+    pos = _align8(pos + _STATUS_CELL.size)
+    v_d, w_d, repulsing = _STATUS_LAW.unpack_from(data, pos)
+    pos = _align8(pos + _STATUS_LAW.size)
+    compute, rejected, n = _STATUS_TIMING.unpack_from(data, pos)
+    braking = _string_at(data, pos + _STATUS_TIMING.size, n)
+    pos = _align8(pos + _STATUS_TIMING.size + n)
+    interval, age, density_stamp, density_changes = _STATUS_AGES.unpack_from(data, pos)
+    pos = _align8(pos + _STATUS_AGES.size)
+    impersonations, n_suspects = _STATUS_SUSPECTS.unpack_from(data, pos)
+    if n_suspects > MAX_VERTICES:
+        raise IndexError('too many suspects')
+    pos += _STATUS_SUSPECTS.size
+    suspects = struct.unpack_from(f'<{n_suspects}I', data, pos)
+    pos = _align8(pos + 4 * n_suspects)
+    unauthenticated, implausible, writers = _STATUS_COUNTS.unpack_from(data, pos)
+    pos = _align8(pos + _STATUS_COUNTS.size)
+    sequence, tag = _STATUS_SIGNED.unpack_from(data, pos)
+    return StatusFields(_seconds(sec, nanosec), sec, nanosec, frame_id, robot_id, tick,
+                        _points(flat), mass, (cx, cy), error, cost, neighbours, exact, v_d,
+                        w_d, repulsing, compute, rejected, braking, interval, age,
+                        density_stamp, density_changes, impersonations, suspects,
+                        unauthenticated, implausible, writers, sequence, tag)
+
+
 def decode_status(data: bytes) -> StatusFields | None:
     """Every field of the CoverageStatus serialized in ``data`` (for its verification), or
     None when the bytes are not one.
     """
-    return _decoded(data, _status)
+    return _fast_or_generic(data, _status_little_endian, _status)
 
 
 def decode_clock(data: bytes) -> float | None:
