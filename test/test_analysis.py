@@ -41,6 +41,34 @@ def test_metrics_from_the_bag_equal_the_reference_simulation(recorded):
     assert int(metrics.collisions[-1]) == ref.collisions
     summary = json.loads((recorded / 'summary.json').read_text())
     assert summary['H_final'] == pytest.approx(float(ref.H[-1]), rel=1e-9)
+    # every contact described: which pair, from when, how deep (scenario 1 has no avoidance)
+    events = summary['contact_events']
+    assert len(events) == min(summary['collisions'], 20)
+    for e in events:
+        i, j = e['robots']
+        assert 0 <= i < j < 4 and 0.0 <= e['t_s'] <= 6.0
+        assert e['min_distance_m'] < 2 * 0.08
+        assert e['end_s'] is None or e['end_s'] > e['t_s']
+
+
+def test_contacts_are_described_by_pair_time_and_depth():
+    """A pair that touches, separates and touches again is two contacts, each with its start,
+    end and smallest centre distance; a pair still touching at the end has no end.
+    """
+    from coverage_agents.core.geometry import ConvexDomain
+    from coverage_sim.world.metrics import ContactCounter
+    counter = ContactCounter(np.full(3, 0.1), ConvexDomain([(0, 0), (4, 0), (4, 4), (0, 4)]))
+    far = [[1.0, 1.0], [2.0, 1.0], [3.0, 3.0]]
+    for t, gap in enumerate([0.5, 0.19, 0.15, 0.18, 0.3, 0.1, 0.12]):
+        xy = np.array(far)
+        xy[1, 0] = 1.0 + gap                  # robot 1 at ``gap`` from robot 0
+        counter.update(xy, float(t))
+    assert counter.collisions == 2
+    first, second = counter.events
+    assert (first.pair, first.start, first.end) == ((0, 1), 1.0, 4.0)
+    assert first.min_distance == pytest.approx(0.15)
+    assert (second.pair, second.start, second.end) == ((0, 1), 5.0, None)
+    assert second.min_distance == pytest.approx(0.1)
 
 
 @pytest.mark.ros

@@ -68,6 +68,7 @@ from coverage_sim.record.density_timeline import (
 from coverage_sim.record.mcap_stream import StreamResult, iter_messages
 from coverage_sim.world.metrics import (
     ContactCounter,
+    ContactEvent,
     MotionQuality,
     converged_time,
     coverage_frame,
@@ -83,6 +84,8 @@ STATES_TOPIC = '/coverage/agent_states'
 STATUS_TOPIC = '/coverage/status'
 ODOMETRY_TAGS_TOPIC = '/coverage/odometry_tags'
 DENSITY_TOPIC = '/coverage/density'
+#: How many contacts of the bodies summary.json describes (`contact_events`; all are counted).
+SUMMARY_CONTACTS = 20
 #: The standard messages whose tags stand beside them (coverage_msgs/Tags), by topic suffix:
 #: (message kind, decoder, canonical body).
 TAGGED_TOPICS: dict[str, tuple[bytes, Callable[[bytes], Any], Callable[[Any], bytes]]] = {
@@ -673,6 +676,7 @@ class Metrics:
     min_boundary_distance: float        # smallest distance of a robot centre to the edges [m]
     densities: list[Density] = field(default_factory=list)   # in force at each tick
     switches: list[Switch] = field(default_factory=list)     # changes of the density
+    contacts: list[ContactEvent] = field(default_factory=list)   # of the bodies, in order
 
 
 def progress_bar(done: int, total: int, unit: str) -> None:
@@ -703,7 +707,7 @@ def compute_metrics(data: RunData, progress: bool = False) -> Metrics:
             progress_bar(k + 1, total, 'ticks')
         # Coverage of the robots still in the team; contacts with dropped ones still count.
         frame = coverage_frame(s[live[k], :2], sc.domain, densities[k])
-        counter.update(s[:, :2])
+        counter.update(s[:, :2], float(data.t[k]))
         hs.append(frame.H)
         mses.append(frame.mse)
         dmins.append(frame.min_distance)
@@ -715,7 +719,7 @@ def compute_metrics(data: RunData, progress: bool = False) -> Metrics:
                    motion=motion_quality(data.t, data.states),
                    min_boundary_distance=min(sc.domain.boundary_distance(p)
                                              for p in data.states[:, :, :2].reshape(-1, 2)),
-                   densities=densities, switches=switches)
+                   densities=densities, switches=switches, contacts=counter.events)
 
 
 def summary(data: RunData, metrics: Metrics, **extra: Any) -> dict[str, Any]:
@@ -735,6 +739,10 @@ def summary(data: RunData, metrics: Metrics, **extra: Any) -> dict[str, Any]:
         'converged_time_s': converged_time(metrics.t, metrics.mse),
         'min_pair_distance_m': finite_or_none(float(metrics.min_distance.min())),
         'collisions': int(metrics.collisions[-1]),
+        # which robots touched, when, how deep: the first SUMMARY_CONTACTS contacts
+        'contact_events': [
+            {'t_s': e.start, 'robots': list(e.pair), 'min_distance_m': e.min_distance,
+             'end_s': e.end} for e in metrics.contacts[:SUMMARY_CONTACTS]],
         'boundary_exits': metrics.boundary_exits,
         'min_boundary_distance_m': metrics.min_boundary_distance,
         'max_error_final_m': metrics.max_error_final,

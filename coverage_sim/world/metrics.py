@@ -54,10 +54,28 @@ def coverage_frame(xy: NDArray[np.float64], domain: ConvexDomain,
                          cells=cells, min_distance=pairwise_min_distance(xy))
 
 
+#: The most contacts a :class:`ContactCounter` describes (it counts every one).
+MAX_CONTACT_EVENTS = 1000
+
+
+@dataclass
+class ContactEvent:
+    """One contact of two robots' disks: the time it began [s] (NaN: not given), the pair
+    (i < j), the smallest centre distance [m] seen while it lasted, and the time it ended
+    (None: still touching at the last update).
+    """
+
+    start: float
+    pair: tuple[int, int]
+    min_distance: float
+    end: float | None = None
+
+
 class ContactCounter:
     """Counts collisions as events: a pair whose disks start to overlap (centre distance
     < r_i + r_j) counts once, again only after it has separated; and boundary exits: a robot
-    whose centre leaves the domain counts once per exit.
+    whose centre leaves the domain counts once per exit. The first MAX_CONTACT_EVENTS
+    contacts are described in :attr:`events`.
     """
 
     def __init__(self, radii: NDArray[np.float64], domain: ConvexDomain) -> None:
@@ -65,13 +83,30 @@ class ContactCounter:
         self.domain = domain
         self._touching: set[tuple[int, int]] = set()
         self._outside: set[int] = set()
+        self._open: dict[tuple[int, int], ContactEvent] = {}
+        self.events: list[ContactEvent] = []
         self.collisions = 0
         self.boundary_exits = 0
 
-    def update(self, xy: NDArray[np.float64]) -> tuple[int, int]:
-        """Account the configuration; returns the new (collisions, exits) it added."""
+    def update(self, xy: NDArray[np.float64], t: float = math.nan) -> tuple[int, int]:
+        """Account the configuration (at time ``t`` [s]); returns the new (collisions, exits)
+        it added.
+        """
         pairs = overlapping_pairs(xy, self.radii)
         new_c = len(pairs - self._touching)
+        for pair in self._touching - pairs:
+            ended = self._open.pop(pair, None)
+            if ended is not None:
+                ended.end = t
+        for pair in sorted(pairs):
+            i, j = pair
+            d = float(math.hypot(xy[i][0] - xy[j][0], xy[i][1] - xy[j][1]))
+            event = self._open.get(pair)
+            if event is not None:
+                event.min_distance = min(event.min_distance, d)
+            elif pair not in self._touching and len(self.events) < MAX_CONTACT_EVENTS:
+                self._open[pair] = ContactEvent(t, pair, d)
+                self.events.append(self._open[pair])
         self._touching = pairs
         outside = {i for i, p in enumerate(xy) if not self.domain.contains(p, tol=1e-9)}
         new_e = len(outside - self._outside)
