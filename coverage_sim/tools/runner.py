@@ -229,14 +229,17 @@ class Session:
             return
         for c in live:
             c.process.send_signal(FAULT_SIGNALS[fault.action])
-            if fault.action == 'kill':
-                # Reaped before the next fault is looked at: a restart due in the same poll
-                # (a lockstep run outpaces the watcher) must see it dead.
+            if fault.action in ('kill', 'term'):
+                # Reaped before the run goes on: a restart due in the same poll (a lockstep run
+                # outpaces the watcher) must see it dead, and so must the check of the
+                # recorder. A recorder SIGTERMed 0.4 s of wall time before a fast lockstep run
+                # ended was still closing its bag when the simulator was seen done: the run
+                # said 0 with the bag's last 2.65 s missing (1 test in 6).
                 try:
                     c.process.wait(timeout=KILL_REAP_TIMEOUT)
                 except subprocess.TimeoutExpired:
-                    print(f'[coverage] {c.name} not reaped {KILL_REAP_TIMEOUT} s after SIGKILL',
-                          file=sys.stderr)
+                    print(f'[coverage] {c.name} not reaped {KILL_REAP_TIMEOUT} s after '
+                          f'SIG{fault.action.upper()}', file=sys.stderr)
 
     def report_exits(self) -> None:
         """Say once of each agent, visualizer, live view or discovery server that exited; the
