@@ -340,10 +340,9 @@ class Verifier:
         """
         if sequence == 0 and tag == ZERO_TAG:
             return UNSIGNED
-        key = self.key
-        if not key.first <= robot_id <= key.last:
+        if not self.key.in_team(robot_id):
             return OUTSIDE_TEAM
-        if not hmac.compare_digest(key.tag(kind, robot_id, sequence, body), tag):
+        if not self.key.verifies(kind, robot_id, sequence, tag, body):
             return WRONG_TAG
         now = self.clock() if now_us is None else now_us
         if abs(sequence - now) > self.window:
