@@ -93,20 +93,19 @@ class ContactCounter:
         it added.
         """
         pairs = overlapping_pairs(xy, self.radii)
-        new_c = len(pairs - self._touching)
+        started = pairs - self._touching
+        new_c = len(started)
         for pair in self._touching - pairs:
             ended = self._open.pop(pair, None)
             if ended is not None:
                 ended.end = t
-        for pair in sorted(pairs):
-            i, j = pair
-            d = float(math.hypot(xy[i][0] - xy[j][0], xy[i][1] - xy[j][1]))
-            event = self._open.get(pair)
-            if event is not None:
-                event.min_distance = min(event.min_distance, d)
-            elif pair not in self._touching and len(self.events) < MAX_CONTACT_EVENTS:
-                self._open[pair] = ContactEvent(t, pair, d)
+        for pair in sorted(started):
+            if len(self.events) < MAX_CONTACT_EVENTS:
+                self._open[pair] = ContactEvent(t, pair, math.inf)
                 self.events.append(self._open[pair])
+        for (i, j), event in self._open.items():
+            d = math.hypot(xy[i][0] - xy[j][0], xy[i][1] - xy[j][1])
+            event.min_distance = min(event.min_distance, float(d))
         self._touching = pairs
         outside = {i for i, p in enumerate(xy) if not self.domain.contains(p, tol=1e-9)}
         new_e = len(outside - self._outside)
