@@ -63,6 +63,10 @@ HOLD_AVERAGING = 1.0
 #: With an estimate, a robot standing still keeps the pose it stopped at while its estimate
 #: stays within this many standard deviations of it.
 HOLD_POSE_SIGMAS = 2.0
+#: [s] With an estimate, a robot standing still damps the velocity it estimates, where that is
+#: within its noise, with this time constant: the plant has no friction to end a drift the
+#: estimate cannot tell from noise, and a slow damping feeds the wheels little of the noise.
+HOLD_DAMPING = 1.0
 #: With an estimate and avoidance, a robot drives only once its filter has taken this many
 #: measurements: the first ones leave it about as uncertain as a single measurement, and
 #: random starts put pairs millimetres from contact.
@@ -100,6 +104,19 @@ class Spread:
 
 
 CERTAIN = Spread()
+
+
+def _standing_force(velocity: float, sigma: float, sigmas: float, dt: float, inertia: float,
+                    friction: float, damping: float) -> float:
+    """The force [N] (torque [N m]) on one axis of a robot standing on an estimate, whose
+    ``inertia`` is a mass [kg] (a moment of inertia [kg m^2]) and ``friction`` its viscous
+    coefficient: a ``velocity`` beyond ``sigmas`` standard deviations ``sigma`` is stopped
+    within the tick ``dt``; one within them decays with the time constant ``damping`` [s],
+    friction included (none is added where friction alone is faster).
+    """
+    if abs(velocity) > sigmas * sigma:
+        return -inertia * velocity / dt + friction * velocity
+    return -velocity * max(0.0, inertia / damping - friction)
 
 
 class AgentCore:
@@ -297,8 +314,10 @@ class AgentCore:
         others = [(s.x, s.y) for s in neighbours]
         if self.estimator is not None and self.config.avoidance != 'none' and \
                 self.estimator.taken < START_MEASUREMENTS:
-            # Starting on a young estimate: stand (no torque on a noisy velocity either).
-            tau_r, tau_l = self._stand(own, 0.0, dt)
+            # Starting on a young estimate: stand (no torque on a noisy velocity either; a
+            # robot starts at rest, and damping the noise of its first estimates moved pairs
+            # placed 0.1 mm apart into contact).
+            tau_r, tau_l = self._stand(own, 0.0, dt, damp=False)
             return StepResult(
                 tau_right=tau_r, tau_left=tau_l, cell=cell, moments=moments, target=target,
                 position_error=math.hypot(own.x - target[0], own.y - target[1]),
@@ -464,22 +483,25 @@ class AgentCore:
         self._sent(own.stamp, tau_r, tau_l)
         return tau_r, tau_l
 
-    def _stand(self, own: RobotState, theta_d: float, dt: float) -> tuple[float, float]:
-        """The torques of a robot standing still on an estimate: on each axis (v, w), none
-        while its estimated velocity is within what its noise explains (``hold_sigmas``
-        standard deviations), else what stops it within the tick by the estimate. Tracking
-        v = w = 0 tick after tick, or stopping an axis that does not measurably move, would
-        feed the noise of the estimate to the wheels (and move a robot that stands).
+    def _stand(self, own: RobotState, theta_d: float, dt: float,
+               damp: bool = True) -> tuple[float, float]:
+        """The torques of a robot standing still on an estimate: on each axis (v, w), what
+        stops it within the tick by the estimate when its estimated velocity is beyond what
+        its noise explains (``hold_sigmas`` standard deviations), else a slow damping of it
+        (time constant HOLD_DAMPING; none unless ``damp``).
+        Stopping within the tick an axis that does not measurably move would feed the noise
+        of the estimate to the wheels (and move a robot that stands); no torque at all would
+        let a drift within the noise go on for ever (the plant need not have friction).
         """
         cfg = self.config
         spread = self.spread
         model = cfg.model
+        damping = HOLD_DAMPING if damp else math.inf
         self._previous = (0.0, 0.0, theta_d)
-        force = torque = 0.0
-        if abs(own.v) > cfg.hold_sigmas * spread.speed:
-            force = -model.mass * own.v / dt + model.friction(own.v, 0.0)[0]
-        if abs(own.w) > cfg.hold_sigmas * spread.yaw_rate:
-            torque = -model.inertia * own.w / dt + model.friction(0.0, own.w)[1]
+        force = _standing_force(own.v, spread.speed, cfg.hold_sigmas, dt, model.mass,
+                                model.friction_v, damping)
+        torque = _standing_force(own.w, spread.yaw_rate, cfg.hold_sigmas, dt, model.inertia,
+                                 model.friction_w, damping)
         tau_r, tau_l = (0.0, 0.0) if force == torque == 0.0 else model.torques(force, torque)
         tau_r, tau_l = clamp(tau_r, cfg.torque_max), clamp(tau_l, cfg.torque_max)
         self._sent(own.stamp, tau_r, tau_l)
