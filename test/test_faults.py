@@ -593,6 +593,25 @@ def test_a_process_that_ignores_sigint_is_killed_and_named(tmp_path, capsys):
     assert 'polite' not in err
 
 
+def test_a_process_found_exited_when_the_run_stops_it_is_named_gone(tmp_path):
+    # The runner fails a run whose recorder is gone when it comes to stop it: the recorder
+    # never exits by itself, so whatever came after its death is missing from the bag.
+    from coverage_sim.tools.processes import Run
+    from coverage_sim.world.scenario import load_scenario
+    (tmp_path / 'logs').mkdir()
+    run = Run(load_scenario(str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')), tmp_path,
+              {})
+    dead = run.start_command('recorder', 'recorder', [sys.executable, '-c', 'pass'], env={})
+    alive = run.start_command('simulator', 'simulator', [sys.executable, '-c', (
+        'import signal, time; signal.signal(signal.SIGINT, signal.default_int_handler); '
+        'print("ready", flush=True); time.sleep(60)')], env={})
+    assert wait_for_line(tmp_path / 'logs' / 'simulator.log', 'ready')
+    dead.process.wait()
+    assert run.stop([dead, alive], timeout=10.0) == []
+    assert run.gone == ['recorder'] and list(run.exit_times) == ['simulator']
+    assert alive.process.returncode != 0
+
+
 def test_zombie_shared_memory_ports_of_one_domain_are_removed_live_ones_kept(tmp_path):
     import fcntl
 

@@ -52,6 +52,8 @@ class Run:
     exit_times: dict[str, float] = field(default_factory=dict)
     #: the processes :meth:`stop` had to kill
     killed: list[str] = field(default_factory=list)
+    #: the processes :meth:`stop` found already exited (nothing stopped them: they died)
+    gone: list[str] = field(default_factory=list)
 
     def host_env(self, role: str, robots: tuple[int, ...] = ()
                  ) -> tuple[list[str], dict[str, str]]:
@@ -90,7 +92,8 @@ class Run:
     def stop(self, children: list[Child], timeout: float = 10.0) -> list[Child]:
         """SIGINT the given processes, SIGKILL those still alive after ``timeout``; returns
         the ones that had to be killed. How long each took to exit after the signal
-        [s] goes into :attr:`exit_times` (for the ones killed: the timeout).
+        [s] goes into :attr:`exit_times` (for the ones killed: the timeout); the ones that
+        had exited before it, into :attr:`gone`.
         """
         signalled = time.monotonic()
         for c in children:
@@ -98,6 +101,8 @@ class Run:
                 c.process.send_signal(signal.SIGCONT)   # a stopped process cannot exit
                 c.process.send_signal(signal.SIGINT)
                 self.exit_times[c.name] = timeout
+            else:
+                self.gone.append(c.name)
         deadline = signalled + timeout
         waiting = [c for c in children if c.name in self.exit_times and
                    c.process.returncode is None]

@@ -315,6 +315,15 @@ class Session:
         from coverage_sim.tools.report import analyze
 
         out = self.out
+        recorder_gone = [c for c in self.run.children
+                         if c.role == 'recorder' and c.name in self.run.gone]
+        if recorder_gone and code == 0:
+            # It died between the last check of the supervision and the stop: whatever came
+            # after is not in the bag.
+            print(f'[coverage] ERROR: the recorder exited with code '
+                  f'{recorder_gone[0].process.returncode} before the run stopped it; the bag '
+                  f'may miss the end of the run; see {out}/logs/recorder.log', file=sys.stderr)
+            code = 1
         bag_closed = (out / 'bag' / 'metadata.yaml').is_file() and not self.killed
         if not bag_closed:
             print('[coverage] ERROR: the recorder did not close the bag'
