@@ -225,3 +225,21 @@ def test_a_robot_standing_on_its_estimate_damps_a_drift_within_its_noise(monkeyp
     assert held and path < 4e-4 and speed < 4e-5      # it comes to stand
     coasting = drift(math.inf)                        # no torque within the noise
     assert coasting[0] and coasting[1] > 0.0035 and coasting[2] > 3.5e-4
+
+
+def test_a_robot_braking_on_a_young_estimate_does_not_brake_its_noise():
+    # Real time, waiting for its team at start-up: its first measurement says 1 cm/s (noise of
+    # a robot at rest). Braking that would drive it at -1 cm/s; a runaway is still braked.
+    config = agent_config({'radius': 0.08, 'position_noise': 0.01, 'heading_noise': 0.02,
+                           'velocity_noise': 0.01, 'yaw_rate_noise': 0.05})
+    core = AgentCore(config)
+    core.observe(Measurement(0.0, (1.0, 1.0, 0.3), (0.01, 0.05)))
+    own = core.own_state(0.0)
+    assert (own.v, own.w) == pytest.approx((0.01, 0.05), abs=1e-3)
+    res = core.brake(own, 'waiting for the first states')
+    assert (res.tau_right, res.tau_left) == (0.0, 0.0)
+    runaway = core.brake(dataclasses.replace(own, v=0.5), 'runaway')
+    assert runaway.tau_right < 0.0 and runaway.tau_left < 0.0
+    exact = AgentCore(agent_config({'radius': 0.08}))   # without an estimate: as measured
+    res = exact.brake(dataclasses.replace(own, v=0.01, w=0.0), 'waiting')
+    assert res.tau_right < 0.0 and res.tau_left < 0.0

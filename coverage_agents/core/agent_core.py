@@ -517,8 +517,10 @@ class AgentCore:
         """A step that stops the robot: the command v = w = 0 and, with the torque interface,
         the computed torque toward it (no feed-forward), limited by ``torque_max``, from the
         measured velocities when they are finite (however fast: a runaway robot is braked, as
-        hard as at the accepted bounds), else zero torques. Forgets the finite-difference
-        memory.
+        hard as at the accepted bounds), else zero torques. With an estimate, a velocity within
+        what its noise explains (``hold_sigmas`` standard deviations, as :meth:`_stand`) counts
+        as 0: braking the noise of a young estimate drove standing robots at 6 mm/s (real time,
+        waiting for the team at start-up). Forgets the finite-difference memory.
         ``own`` None: nothing is known of the robot (zero torques).
         """
         start = time.perf_counter() if start is None else start
@@ -534,6 +536,11 @@ class AgentCore:
                 # Velocities beyond the accepted bounds brake as hard as at the bounds.
                 v = clamp(own.v, cfg.bounds.max_speed)
                 w = clamp(own.w, cfg.bounds.max_yaw_rate)
+                if self.estimator is not None:
+                    if abs(v) <= cfg.hold_sigmas * self.spread.speed:
+                        v = 0.0
+                    if abs(w) <= cfg.hold_sigmas * self.spread.yaw_rate:
+                        w = 0.0
                 tau_r, tau_l = computed_torque(cfg.model, v, w, 0.0, 0.0, 0.0, 0.0,
                                                cfg.k_torque)
                 tau_r, tau_l = clamp(tau_r, cfg.torque_max), clamp(tau_l, cfg.torque_max)
