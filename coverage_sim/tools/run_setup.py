@@ -34,9 +34,13 @@ LOCALHOST_PARTICIPANTS = 32
 PUBLICATION_MODE = {'lockstep': 'SYNCHRONOUS', 'realtime': 'ASYNCHRONOUS'}
 #: The event-triggered broadcasts of a real-time run's agents (core/broadcast.py): a state
 #: goes out when the team's prediction of the robot drifts beyond 2 mm, 0.02 rad, 0.01 m/s or
-#: 0.05 rad/s, and at least every broadcast_heartbeat (0.25 s). A settled swarm then sends
-#: one state per robot per heartbeat instead of one per tick; lockstep sends every tick.
-REALTIME_BROADCAST_DRIFT = (0.002, 0.02, 0.01, 0.05)
+#: 0.5 rad/s, and at least every broadcast_heartbeat (0.25 s). A settled swarm then sends
+#: one state per robot per heartbeat instead of one per tick; lockstep sends every tick. A
+#: yaw-rate error of 0.5 rad/s moves the predicted position by v dw dt^2 / 2 = 0.13 mm over a
+#: tick at 0.2 m/s, and the heading and position thresholds catch it a tick later; with
+#: 0.05 rad/s, the noise of an estimated yaw rate and every change of a turn triggered a
+#: broadcast (a fifth of a noisy barrier run's states), each received by every other process.
+REALTIME_BROADCAST_DRIFT = (0.002, 0.02, 0.01, 0.5)
 REALTIME_BROADCAST_HEARTBEAT = 0.25
 #: [s] A real-time run's agents take a neighbour for gone (an obstacle, no generator) when
 #: nothing of it came for four heartbeats: with best-effort states a link that loses a share
