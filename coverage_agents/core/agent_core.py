@@ -316,7 +316,7 @@ class AgentCore:
                 self.estimator.taken < START_MEASUREMENTS:
             # Starting on a young estimate: stand (no torque on a noisy velocity either; a
             # robot starts at rest, and damping the noise of its first estimates moved pairs
-            # placed 0.1 mm apart into contact).
+            # placed 0.2 mm apart into contact).
             tau_r, tau_l = self._stand(own, 0.0, dt, damp=False)
             return StepResult(
                 tau_right=tau_r, tau_left=tau_l, cell=cell, moments=moments, target=target,
