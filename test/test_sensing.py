@@ -243,3 +243,14 @@ def test_a_robot_braking_on_a_young_estimate_does_not_brake_its_noise():
     exact = AgentCore(agent_config({'radius': 0.08}))   # without an estimate: as measured
     res = exact.brake(dataclasses.replace(own, v=0.01, w=0.0), 'waiting')
     assert res.tau_right < 0.0 and res.tau_left < 0.0
+
+
+def test_a_standing_robots_damping_counts_the_plants_friction():
+    from coverage_agents.core.agent_core import _standing_force
+    # Within the noise (3 x 1 mm/s): a drift of 2 mm/s decays over 1 s, friction included.
+    assert _standing_force(0.002, 0.001, 3.0, 0.05, 1.0, 0.0, 1.0) == pytest.approx(-0.002)
+    assert _standing_force(0.002, 0.001, 3.0, 0.05, 1.0, 0.4, 1.0) == pytest.approx(-0.0012)
+    assert _standing_force(0.002, 0.001, 3.0, 0.05, 1.0, 2.0, 1.0) == 0.0   # friction is faster
+    assert _standing_force(0.002, 0.001, 3.0, 0.05, 1.0, 0.0, math.inf) == 0.0   # no damping
+    # Beyond it: stopped within the tick, the friction it meets compensated.
+    assert _standing_force(0.01, 0.001, 3.0, 0.05, 1.0, 0.4, 1.0) == pytest.approx(-0.196)
