@@ -81,10 +81,12 @@ class Driver(GraphNode):
     """A test node: answers the simulator's odometry of robot 0 with torques, then falls
     silent; records the odometry and the simulator's status."""
 
-    def __init__(self, domain: int, answers: int, skip: frozenset[int] = frozenset()) -> None:
+    def __init__(self, domain: int, answers: int, skip: frozenset[int] = frozenset(),
+                 late_from: int | None = None) -> None:
         super().__init__(domain, 'driver_probe')
         self.answers = answers
         self.skip = skip          # odometry messages (by count from 0) left unanswered
+        self.late_from = late_from   # from this one on, each answers the odometry before it
         self.odoms: list[Odometry] = []
         self.status: dict = {}
         self.pub = self.node.create_publisher(WheelTorques, '/robot_0/wheel_torques', RELIABLE)
@@ -96,9 +98,11 @@ class Driver(GraphNode):
 
     def on_odom(self, msg: Odometry) -> None:
         self.odoms.append(msg)
-        if len(self.odoms) <= self.answers and len(self.odoms) - 1 not in self.skip:
+        count = len(self.odoms)
+        if count <= self.answers and count - 1 not in self.skip:
             cmd = WheelTorques(right=0.002, left=0.002)
-            cmd.header.stamp = msg.header.stamp
+            late = self.late_from is not None and count - 1 >= self.late_from
+            cmd.header.stamp = (self.odoms[-2] if late else msg).header.stamp
             cmd.header.frame_id = 'robot_0/base_link'
             self.pub.publish(cmd)
 
@@ -122,7 +126,7 @@ def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_p
     late = [vi for ti, vi in zip(t, v) if ti > last_answer + 0.05 + 0.05 + 1e-9]
     assert late and all(vi == 0.0 for vi in late)       # stopped within the timeout
     assert driver.status['command_timeouts'] >= 1 and driver.status['stopped'] == [0]
-    assert 'stopped: their latest command is older than 0.05 s' in log.read_text()
+    assert 'stopped: their latest command on time is older than 0.05 s' in log.read_text()
 
 
 def test_a_late_torque_command_is_not_applied_twice_the_robot_coasts(tmp_path):
@@ -151,6 +155,29 @@ def test_a_late_torque_command_is_not_applied_twice_the_robot_coasts(tmp_path):
     assert all(later in (before, 0.0) for before, later in after), after
     assert any(before > 0.0 and later == before for before, later in after), after
     assert max(v.values()) > max(before for before, _ in after)   # accelerating in between
+
+
+def test_a_torque_robot_whose_commands_all_come_late_is_stopped_not_left_coasting(tmp_path):
+    # Every answer from the 20th odometry on answers the odometry before it: each comes a tick
+    # late and is not applied. The robot may coast over the timeout (one period here), then
+    # the driver stops it, though commands keep coming.
+    domain = private_domain()
+    log = tmp_path / 'sim.log'
+    sim = start_node('simulator', log, domain, '-p', 'robot_count:=1', '-p', 'mode:=realtime',
+                     '-p', 'startup_timeout:=2.0', '-p', 'settle_time:=0.0', *NO_AUTH)
+    driver = Driver(domain, answers=200, late_from=20)
+    try:
+        assert driver.wait_for(lambda: len(driver.odoms) >= 60, 30.0)
+    finally:
+        driver.close()
+        stop(sim)
+    v = [o.twist.twist.linear.x for o in driver.odoms]
+    t = [from_stamp(o.header.stamp) for o in driver.odoms]
+    assert max(v[:20]) > 0.0                            # it drove while answered on time
+    switched = t[20]
+    later = [vi for ti, vi in zip(t, v) if ti > switched + 0.05 + 0.1 + 1e-9]
+    assert later and all(vi == 0.0 for vi in later), v[18:40]
+    assert 'stopped: their latest command on time is older than 0.05 s' in log.read_text()
 
 
 @pytest.mark.parametrize('per_process, leaked', [(1, False), (1, True), (2, True)])

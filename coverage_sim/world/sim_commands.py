@@ -46,6 +46,7 @@ class CommandIntake:
         self.contested: dict[int, set[str]] = {}   # robot -> the writers of its command topic
         self.commands = np.zeros((n, 2))   # torques (right, left) or velocities (v, w) held
         self.command_tick = np.full(n, -1, dtype=np.int64)   # tick each held command answers
+        self.applied_tick = np.full(n, -1, dtype=np.int64)   # last tick a torque command drove
         self.received: dict[int, float] = {}        # robot -> wall time of its last command
         self.arrived: set[int] = set()              # robots whose tick-k command is in
         self.lateness = np.zeros(int(LATENESS_MAX / LATENESS_BIN) + 1, dtype=np.int64)

@@ -189,6 +189,7 @@ class TickLoop:
             # velocity the command brought it to, as a velocity driver holding its last
             # cmd_vel does. A late command never accelerates a robot.
             fresh = self.command_tick == self.tick
+            self.applied_tick[fresh] = self.tick
             torques = self.commands if fresh.all() else np.where(fresh[:, None],
                                                                  self.commands, 0.0)
             self.plant.step(torques, self.dt, active=moving)
@@ -232,14 +233,21 @@ class TickLoop:
     def enforce_command_timeout(self) -> None:
         """Stop every robot whose held command answers odometry older than command_timeout
         (a robot driver's command timeout): v = w = 0 and no torque until a fresh command.
+        A torque robot counts from the last command that drove it on time: a late torque
+        command is not applied (:meth:`integrate`), and one whose commands all came a tick
+        late coasted on at its velocity for as long as they came (0.2 m/s and 5.5 rad/s for
+        0.45 s, into a neighbour, in a loaded real-time run).
         """
-        age = (self.tick - self.command_tick) * self.dt
+        last = self.command_tick
+        if self.interface == 'torque':
+            last = np.where(self.command_tick == self.tick, self.tick, self.applied_tick)
+        age = (self.tick - last) * self.dt
         late = age > self.command_timeout + 1e-9     # dropped robots are stopped too
         newly = late & ~self.stopped
         if newly.any():
             self.command_timeouts += int(newly.sum())
             self.get_logger().warning(
                 f'tick {self.tick}: robot(s) {np.nonzero(newly)[0].tolist()} stopped: their '
-                f'latest command is older than {self.command_timeout} s',
+                f'latest command on time is older than {self.command_timeout} s',
                 throttle_duration_sec=2.0)
         self.stopped = late
