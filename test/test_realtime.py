@@ -108,17 +108,26 @@ class Driver(GraphNode):
 
 
 
-def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_path):
+def drive_one_robot(tmp_path, odometry: int, **answering) -> tuple[Driver, str]:
+    """A real-time simulator of one robot (no authentication) answered by a :class:`Driver`
+    (``answering``: its arguments) until ``odometry`` messages came; the driver (its odometry
+    and the simulator's last status) and the simulator's log.
+    """
     domain = private_domain()
     log = tmp_path / 'sim.log'
     sim = start_node('simulator', log, domain, '-p', 'robot_count:=1', '-p', 'mode:=realtime',
                      '-p', 'startup_timeout:=2.0', '-p', 'settle_time:=0.0', *NO_AUTH)
-    driver = Driver(domain, answers=10)
+    driver = Driver(domain, **answering)
     try:
-        assert driver.wait_for(lambda: len(driver.odoms) >= 40, 30.0)
+        assert driver.wait_for(lambda: len(driver.odoms) >= odometry, 30.0)
     finally:
         driver.close()
         stop(sim)
+    return driver, log.read_text()
+
+
+def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_path):
+    driver, log = drive_one_robot(tmp_path, 40, answers=10)
     v = [o.twist.twist.linear.x for o in driver.odoms]
     t = [from_stamp(o.header.stamp) for o in driver.odoms]
     assert max(v[:12]) > 0.0                            # it drove while commanded
@@ -126,7 +135,7 @@ def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_p
     late = [vi for ti, vi in zip(t, v) if ti > last_answer + 0.05 + 0.05 + 1e-9]
     assert late and all(vi == 0.0 for vi in late)       # stopped within the timeout
     assert driver.status['command_timeouts'] >= 1 and driver.status['stopped'] == [0]
-    assert 'stopped: their latest command on time is older than 0.05 s' in log.read_text()
+    assert 'stopped: their latest command on time is older than 0.05 s' in log
 
 
 def test_a_late_torque_command_is_not_applied_twice_the_robot_coasts(tmp_path):
@@ -134,20 +143,11 @@ def test_a_late_torque_command_is_not_applied_twice_the_robot_coasts(tmp_path):
     # its feed-forward twice. The driver answers every odometry with an accelerating torque
     # but three of them; over such a tick the robot keeps its velocity (or, if the answer
     # before was late too, is stopped): a late command never accelerates it.
-    domain = private_domain()
-    log = tmp_path / 'sim.log'
-    sim = start_node('simulator', log, domain, '-p', 'robot_count:=1', '-p', 'mode:=realtime',
-                     '-p', 'startup_timeout:=2.0', '-p', 'settle_time:=0.0', *NO_AUTH)
     # Six answers left out: a simulator that wakes up late integrates the missed ticks and
     # publishes only the newest, so the tick after a skipped answer may go unseen (it did for
     # two of three on a machine loaded 40 times over); two seen are enough.
     skipped = frozenset({12, 18, 24, 30, 36, 42})
-    driver = Driver(domain, answers=52, skip=skipped)
-    try:
-        assert driver.wait_for(lambda: len(driver.odoms) >= 50, 30.0)
-    finally:
-        driver.close()
-        stop(sim)
+    driver, _ = drive_one_robot(tmp_path, 50, answers=52, skip=skipped)
     ticks = [round(from_stamp(o.header.stamp) * 20) for o in driver.odoms]
     v = {tick: o.twist.twist.linear.x for tick, o in zip(ticks, driver.odoms)}
     after = [(v[ticks[k]], v[ticks[k] + 1]) for k in sorted(skipped) if ticks[k] + 1 in v]
@@ -161,23 +161,14 @@ def test_a_torque_robot_whose_commands_all_come_late_is_stopped_not_left_coastin
     # Every answer from the 20th odometry on answers the odometry before it: each comes a tick
     # late and is not applied. The robot may coast over the timeout (one period here), then
     # the driver stops it, though commands keep coming.
-    domain = private_domain()
-    log = tmp_path / 'sim.log'
-    sim = start_node('simulator', log, domain, '-p', 'robot_count:=1', '-p', 'mode:=realtime',
-                     '-p', 'startup_timeout:=2.0', '-p', 'settle_time:=0.0', *NO_AUTH)
-    driver = Driver(domain, answers=200, late_from=20)
-    try:
-        assert driver.wait_for(lambda: len(driver.odoms) >= 60, 30.0)
-    finally:
-        driver.close()
-        stop(sim)
+    driver, log = drive_one_robot(tmp_path, 60, answers=200, late_from=20)
     v = [o.twist.twist.linear.x for o in driver.odoms]
     t = [from_stamp(o.header.stamp) for o in driver.odoms]
     assert max(v[:20]) > 0.0                            # it drove while answered on time
     switched = t[20]
     later = [vi for ti, vi in zip(t, v) if ti > switched + 0.05 + 0.1 + 1e-9]
     assert later and all(vi == 0.0 for vi in later), v[18:40]
-    assert 'stopped: their latest command on time is older than 0.05 s' in log.read_text()
+    assert 'stopped: their latest command on time is older than 0.05 s' in log
 
 
 @pytest.mark.parametrize('per_process, leaked', [(1, False), (1, True), (2, True)])
