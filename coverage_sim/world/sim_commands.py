@@ -46,7 +46,7 @@ class CommandIntake:
         self.contested: dict[int, set[str]] = {}   # robot -> the writers of its command topic
         self.commands = np.zeros((n, 2))   # torques (right, left) or velocities (v, w) held
         self.command_tick = np.full(n, -1, dtype=np.int64)   # tick each held command answers
-        self.applied_tick = np.full(n, -1, dtype=np.int64)   # last tick a torque command drove
+        self.on_time_tick = np.full(n, -1, dtype=np.int64)   # last tick answered before its end
         self.received: dict[int, float] = {}        # robot -> wall time of its last command
         self.arrived: set[int] = set()              # robots whose tick-k command is in
         self.lateness = np.zeros(int(LATENESS_MAX / LATENESS_BIN) + 1, dtype=np.int64)
@@ -164,6 +164,8 @@ class CommandIntake:
             return  # a tick not asked for yet, or older than the command held
         self.commands[i] = (first, second)
         self.command_tick[i] = k
+        if k == self.tick:   # in time to drive its tick (a torque command drives no other)
+            self.on_time_tick[i] = k
         self.received[i] = now
         if i in self.dropped:
             self.dropped.discard(i)

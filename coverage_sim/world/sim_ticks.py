@@ -189,7 +189,6 @@ class TickLoop:
             # velocity the command brought it to, as a velocity driver holding its last
             # cmd_vel does. A late command never accelerates a robot.
             fresh = self.command_tick == self.tick
-            self.applied_tick[fresh] = self.tick
             torques = self.commands if fresh.all() else np.where(fresh[:, None],
                                                                  self.commands, 0.0)
             self.plant.step(torques, self.dt, active=moving)
@@ -238,9 +237,7 @@ class TickLoop:
         late coasted on at its velocity for as long as they came (0.2 m/s and 5.5 rad/s for
         0.45 s, into a neighbour, in a loaded real-time run).
         """
-        last = self.command_tick
-        if self.interface == 'torque':
-            last = np.where(self.command_tick == self.tick, self.tick, self.applied_tick)
+        last = self.on_time_tick if self.interface == 'torque' else self.command_tick
         age = (self.tick - last) * self.dt
         late = age > self.command_timeout + 1e-9     # dropped robots are stopped too
         newly = late & ~self.stopped
