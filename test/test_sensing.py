@@ -25,6 +25,9 @@ SCENARIOS = ROOT / 'config' / 'scenarios'
 TARGET = ['sensing.position_noise=0.01', 'sensing.heading_noise=0.02',
           'sensing.velocity_noise=0.01', 'sensing.yaw_rate_noise=0.05', 'sensing.latency=0.05',
           'sensing.dropout=0.05']
+#: An agent's model of sensors with the target noise (its estimator's parameters).
+NOISY_AGENT = {'radius': 0.08, 'position_noise': 0.01, 'heading_noise': 0.02,
+               'velocity_noise': 0.01, 'yaw_rate_noise': 0.05}
 TRUSTING = [f'controller.{k}=0' for k in ('position_noise', 'heading_noise', 'velocity_noise',
                                           'yaw_rate_noise')]
 
@@ -203,9 +206,7 @@ def test_a_robot_standing_on_its_estimate_damps_a_drift_within_its_noise(monkeyp
     # brake within a tick.
     def drift(damping):
         monkeypatch.setattr('coverage_agents.core.agent_core.HOLD_DAMPING', damping)
-        config = agent_config({'radius': 0.08, 'goal_tolerance': 0.01, 'position_noise': 0.01,
-                               'heading_noise': 0.02, 'velocity_noise': 0.01,
-                               'yaw_rate_noise': 0.05})
+        config = agent_config({**NOISY_AGENT, 'goal_tolerance': 0.01})
         core = AgentCore(config)
         plant = Plant([config.model], np.array([[1.0, 1.0, 0.3, 0.0004, 0.0]]))
         path, held = 0.0, True
@@ -230,9 +231,7 @@ def test_a_robot_standing_on_its_estimate_damps_a_drift_within_its_noise(monkeyp
 def test_a_robot_braking_on_a_young_estimate_does_not_brake_its_noise():
     # Real time, waiting for its team at start-up: its first measurement says 1 cm/s (noise of
     # a robot at rest). Braking that would drive it at -1 cm/s; a runaway is still braked.
-    config = agent_config({'radius': 0.08, 'position_noise': 0.01, 'heading_noise': 0.02,
-                           'velocity_noise': 0.01, 'yaw_rate_noise': 0.05})
-    core = AgentCore(config)
+    core = AgentCore(agent_config(NOISY_AGENT))
     core.observe(Measurement(0.0, (1.0, 1.0, 0.3), (0.01, 0.05)))
     own = core.own_state(0.0)
     assert (own.v, own.w) == pytest.approx((0.01, 0.05), abs=1e-3)

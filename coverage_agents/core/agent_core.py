@@ -106,6 +106,13 @@ class Spread:
 CERTAIN = Spread()
 
 
+def _within_noise(velocity: float, sigma: float, sigmas: float) -> bool:
+    """Whether an estimated ``velocity`` is within ``sigmas`` standard deviations ``sigma`` of
+    its noise (``hold_sigmas``: what a robot standing on an estimate does not brake).
+    """
+    return abs(velocity) <= sigmas * sigma
+
+
 def _standing_force(velocity: float, sigma: float, sigmas: float, dt: float, inertia: float,
                     friction: float, damping: float) -> float:
     """The force [N] (torque [N m]) on one axis of a robot standing on an estimate, whose
@@ -114,7 +121,7 @@ def _standing_force(velocity: float, sigma: float, sigmas: float, dt: float, ine
     within the tick ``dt``; one within them decays with the time constant ``damping`` [s],
     friction included (none is added where friction alone is faster).
     """
-    if abs(velocity) > sigmas * sigma:
+    if not _within_noise(velocity, sigma, sigmas):
         return -inertia * velocity / dt + friction * velocity
     return -velocity * max(0.0, inertia / damping - friction)
 
@@ -537,9 +544,9 @@ class AgentCore:
                 v = clamp(own.v, cfg.bounds.max_speed)
                 w = clamp(own.w, cfg.bounds.max_yaw_rate)
                 if self.estimator is not None:
-                    if abs(v) <= cfg.hold_sigmas * self.spread.speed:
+                    if _within_noise(v, self.spread.speed, cfg.hold_sigmas):
                         v = 0.0
-                    if abs(w) <= cfg.hold_sigmas * self.spread.yaw_rate:
+                    if _within_noise(w, self.spread.yaw_rate, cfg.hold_sigmas):
                         w = 0.0
                 tau_r, tau_l = computed_torque(cfg.model, v, w, 0.0, 0.0, 0.0, 0.0,
                                                cfg.k_torque)
