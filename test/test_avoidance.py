@@ -117,6 +117,33 @@ def test_the_implicit_term_solves_its_step_and_tends_to_the_explicit_gradient(po
         assert math.hypot(gx, gy) < math.hypot(explicit.gx, explicit.gy)
 
 
+def test_the_implicit_term_looks_at_far_edges_only_when_its_step_may_reach_them(monkeypatch):
+    # implicit_repulsion leaves out the edges no step shorter than its reach can touch; with
+    # the reach infinite (every edge at every step, as the definition has it) or zero (the
+    # fewest edges, the most steps beyond the reach) every term is the same to the bit.
+    from coverage_agents.core import control
+
+    rng = np.random.default_rng(11)
+    cases = []
+    for _ in range(300):
+        p = tuple(float(c) for c in rng.uniform(0.05, 1.95, 2))
+        target = tuple(float(c) for c in rng.uniform(0.0, 2.0, 2))
+        others = [(p[0] + float(a), p[1] + float(b))
+                  for a, b in rng.normal(0.0, 0.25, (rng.integers(0, 4), 2))]
+        heading = float(rng.uniform(-math.pi, math.pi)) if rng.random() < 0.5 else None
+        cases.append((p, target, others, heading))
+
+    def terms():
+        return [implicit_repulsion(p, target, others, SQUARE, R, RR, GMAX, 3.0, 0.05,
+                                   heading=heading) for p, target, others, heading in cases]
+
+    reached = terms()
+    assert sum(1 for t in reached if t[2]) > 50   # many of the steps meet a term
+    for reach_step in (math.inf, 0.0):
+        monkeypatch.setattr(control, 'REACH_STEP', reach_step)
+        assert terms() == reached
+
+
 def test_nothing_in_reach_gives_no_implicit_term():
     assert implicit_repulsion((1.0, 1.0), (1.1, 1.0), [], SQUARE, R, RR, GMAX, 3.0,
                               0.05) == (0.0, 0.0, 0)

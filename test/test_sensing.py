@@ -123,6 +123,34 @@ def test_the_estimator_of_a_robot_at_rest_is_as_uncertain_as_it_says():
     assert np.percentile(z, 95) < 3.0       # honest: the error within its standard deviations
 
 
+def test_the_covariance_is_propagated_as_the_dense_product_bit_for_bit():
+    # _sandwich leaves out the products by the zeros of F; the estimates of lockstep runs and
+    # of the reference engine (and the run's figures) rest on every bit of F P F^T.
+    from coverage_agents.core.estimation import _sandwich
+
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        a = rng.normal(0.0, 1.0, (5, 5)) * 10.0 ** rng.integers(-6, 2)
+        p = (a @ a.T).tolist()
+        if trial % 5 == 0:
+            p[3] = [0.0, -0.0, 0.0, 1e-300, -0.0]   # signed zeros and tiny values
+        f = [float(v) for v in rng.normal(0.0, 1.0, 9) * 10.0 ** rng.integers(-4, 1)]
+        if trial % 3 == 0:
+            f[2] = f[5] = -0.0                        # a velocity robot's zeros
+            f[6] = 0.0
+        fxt, fxv, fxw, fyt, fyv, fyw, ftw, fvv, fww = f
+        dense = [[1.0, 0.0, fxt, fxv, fxw], [0.0, 1.0, fyt, fyv, fyw],
+                 [0.0, 0.0, 1.0, 0.0, ftw], [0.0, 0.0, 0.0, fvv, 0.0],
+                 [0.0, 0.0, 0.0, 0.0, fww]]
+        fp = [[sum(dense[i][m] * p[m][j] for m in range(5)) for j in range(5)]
+              for i in range(5)]
+        want = [[sum(fp[i][m] * dense[j][m] for m in range(5)) for j in range(5)]
+                for i in range(5)]
+        got = _sandwich(p, *f)
+        assert [[v.hex() for v in row] for row in got] == \
+            [[v.hex() for v in row] for row in want]
+
+
 def test_the_estimate_predicts_a_late_measurement_over_the_commands_sent():
     drive = DriveModel(1.0, 0.5, 0.03, 0.11)
     plant = Plant([drive], np.array([[1.0, 1.0, 0.3, 0.0, 0.0]]))

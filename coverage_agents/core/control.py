@@ -250,6 +250,13 @@ def wall_repulsion(position: Sequence[float], domain: ConvexDomain, radius: floa
     return _sum(_wall_terms(position, domain, radius, repulsion_radius, gradient_max))
 
 
+#: How much farther [m] than a term can reach :func:`implicit_repulsion` still looks at the
+#: edges (far above the rounding of distances of a few metres, ~1e-15 m).
+REACH_MARGIN = 1e-6
+#: The step length [m] beyond twice the explicit step's under which :func:`implicit_repulsion`
+#: looks only at the edges near enough to act (any length gives the same result).
+REACH_STEP = 0.01
+
 #: Newton steps of the implicit step end below this step length [m] (far below any motion),
 #: or below 1e-7 k_v dt (short ticks: the error term it makes is then below 0.1 micrometre).
 STEP_TOLERANCE = 1e-8
@@ -307,12 +314,20 @@ def implicit_repulsion(position: Sequence[float], target: Sequence[float],
     c = k_v * dt
     xy = [(float(q[0]), float(q[1])) for q in others]
     ids = list(other_ids) if other_ids is not None else list(range(1, len(others) + 1))
+    # The search below evaluates the field many times, nearly always (99 % of the
+    # evaluations of a noisy s3_bimodal run) at steps shorter than ``reach``; an edge farther
+    # than R_r / 2 + reach from p has no term at such a step (REACH_MARGIN is far above the
+    # rounding of the distances), so the edges are looked at only when one is that near, or
+    # for a longer step: the sums are the same to the bit.
+    reach = 2.0 * c * math.hypot(ex, ey) + REACH_STEP
+    walls_near = domain is not None and (
+        domain.boundary_distance((px, py)) < 0.5 * repulsion_radius + reach + REACH_MARGIN)
 
     def field(dx: float, dy: float) -> Repulsion:
         # repulsion(p + 2 delta) + wall_repulsion(p + delta), added as those two sums are
         rep = _sum(_robot_terms(px + 2.0 * dx, py + 2.0 * dy, xy, ids, own_id, radius,
                                 repulsion_radius, gradient_max))
-        if domain is not None:
+        if domain is not None and (walls_near or dx * dx + dy * dy > reach * reach):
             walls = _wall_terms((px + dx, py + dy), domain, radius, repulsion_radius,
                                 gradient_max)
             if walls:

@@ -298,17 +298,14 @@ class Estimator:
             dw = 1.0 - drive.friction_w * h / drive.inertia    # d w1 / d w
         c, sn = math.cos(th_m), math.sin(th_m)
         out = [x + vm * h * c, y + vm * h * sn, wrap_angle(th1), v1, w1]
-        # Jacobian F = I + E, E's non-zero entries by (row, column)
+        # Jacobian F = I + E: the identity but for these entries (the others are 0)
         dvm = 0.0 if self.velocity_commanded else 1.0 - 0.5 * drive.friction_v * h / drive.mass
         dth_w = 0.0 if self.velocity_commanded else 0.5 * h
-        e = {(X, THETA): -vm * h * sn, (X, V): h * c * dvm, (X, W): -vm * h * sn * dth_w,
-             (Y, THETA): vm * h * c, (Y, V): h * sn * dvm, (Y, W): vm * h * c * dth_w,
-             (THETA, W): 0.0 if self.velocity_commanded else h,
-             (V, V): dv - 1.0, (W, W): dw - 1.0}
-        f = [[(1.0 if i == j else 0.0) + e.get((i, j), 0.0) for j in range(5)]
-             for i in range(5)]
-        fp = [[sum(f[i][m] * p[m][j] for m in range(5)) for j in range(5)] for i in range(5)]
-        q = [[sum(fp[i][m] * f[j][m] for m in range(5)) for j in range(5)] for i in range(5)]
+        fxt, fxv, fxw = 0.0 + -vm * h * sn, 0.0 + h * c * dvm, 0.0 + -vm * h * sn * dth_w
+        fyt, fyv, fyw = 0.0 + vm * h * c, 0.0 + h * sn * dvm, 0.0 + vm * h * c * dth_w
+        ftw = 0.0 + (0.0 if self.velocity_commanded else h)
+        fvv, fww = 1.0 + (dv - 1.0), 1.0 + (dw - 1.0)
+        q = _sandwich(p, fxt, fxv, fxw, fyt, fyv, fyw, ftw, fvv, fww)
         sensors = self.sensors
         error = sensors.acceleration_error
         qa = sensors.acceleration ** 2 + (error * acc) ** 2
@@ -328,3 +325,27 @@ class Estimator:
         q[W][THETA] += 0.5 * qw * h3
         q[W][W] += qw * h2
         return out, q
+
+
+
+def _sandwich(p: Matrix, fxt: float, fxv: float, fxw: float, fyt: float, fyv: float,
+              fyw: float, ftw: float, fvv: float, fww: float) -> Matrix:
+    """F P F^T for the Jacobian F of :meth:`Estimator._propagate`: rows (1, 0, fxt, fxv,
+    fxw), (0, 1, fyt, fyv, fyw), (0, 0, 1, 0, ftw), (0, 0, 0, fvv, 0), (0, 0, 0, 0, fww).
+
+    Each entry is summed as ``sum(F[i][m] * P[m][j] for m in range(5))`` sums it (from 0, in
+    the order of m) without the products by F's zeros: such a product is +-0.0, and adding
+    +-0.0 leaves a sum that starts at 0 as it is (the sum is never -0.0), so the result is
+    bit for bit the full product's.
+    """
+    p0, p1, p2, p3, p4 = p
+    fp = [[0.0 + p0[j] + fxt * p2[j] + fxv * p3[j] + fxw * p4[j] for j in range(5)],
+          [0.0 + p1[j] + fyt * p2[j] + fyv * p3[j] + fyw * p4[j] for j in range(5)],
+          [0.0 + p2[j] + ftw * p4[j] for j in range(5)],
+          [0.0 + fvv * p3[j] for j in range(5)],
+          [0.0 + fww * p4[j] for j in range(5)]]
+    return [[0.0 + r[0] + r[2] * fxt + r[3] * fxv + r[4] * fxw,
+             0.0 + r[1] + r[2] * fyt + r[3] * fyv + r[4] * fyw,
+             0.0 + r[2] + r[4] * ftw,
+             0.0 + r[3] * fvv,
+             0.0 + r[4] * fww] for r in fp]
