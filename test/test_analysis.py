@@ -205,3 +205,20 @@ def test_the_lateness_of_commands_is_told_per_second_and_after_the_start():
     assert START_UP_S == 3.0
     assert out['within_one_period_from_start_up'] == (240 - 2) / 240
     assert lateness_summary(series[:50])['within_one_period_from_start_up'] is None
+
+
+def test_a_real_time_run_that_did_not_keep_up_says_so_and_what_lowers_the_cost():
+    from coverage_sim.tools.runner import KEPT_UP, lateness_report
+    run = {'mode': 'realtime', 'within_one_period': 0.62,
+           'within_one_period_from_start_up': 0.7, 'robots_per_process': 1}
+    told, warning = lateness_report(run)
+    assert '62.0 % of the commands came within one period (70.0 % from t = 3 s)' in told
+    assert 'WARNING' in warning and '--robots-per-process' in warning
+    # in container mode it does not advise container mode
+    assert '--robots-per-process' not in lateness_report({**run, 'robots_per_process': 10})[1]
+    # a start that is late but recovers is told, not warned about (the share after it counts)
+    kept = {**run, 'within_one_period': 0.9, 'within_one_period_from_start_up': KEPT_UP}
+    assert [line for line in lateness_report(kept) if 'WARNING' in line] == []
+    assert len(lateness_report({**kept, 'within_one_period_from_start_up': None})) == 2
+    # lockstep has no late command; nothing is said
+    assert lateness_report({**run, 'mode': 'lockstep'}) == []

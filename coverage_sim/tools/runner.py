@@ -47,6 +47,9 @@ RECORDER_CLOSE_TIMEOUT = 120.0
 WARMUP_S = 1.0
 #: Wall seconds to wait after the last tick for every live agent's answer to it.
 FINAL_ANSWER_TIMEOUT = 10.0
+#: A real-time run whose share of commands within one period (from START_UP_S on) is below
+#: this says that the machine did not keep up.
+KEPT_UP = 0.95
 
 
 def _terminate(signum: int, frame: object) -> None:
@@ -344,6 +347,8 @@ class Session:
                   f'{missing}', file=sys.stderr)
         result['messages_missing'] = sum(missing.values())
         (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
+        for line in lateness_report(result):
+            print(line, file=sys.stderr)
         rtf = result['real_time_factor']
         print(f'[coverage] done in {wall:.1f} s wall (real-time factor '
               f'{rtf if rtf is None else round(rtf, 2)}): MSE {result["mse_initial"]:.3g} -> '
@@ -431,3 +436,28 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         signal.signal(signal.SIGTERM, previous_term)
         signal.signal(signal.SIGINT, previous_int)
     return session.report(code)
+
+
+def lateness_report(result: dict[str, Any]) -> list[str]:
+    """The lines a real-time run's report adds about its commands' lateness (none in
+    lockstep, where no command is late): the share that came within one period and, below
+    KEPT_UP from START_UP_S on, a warning that says what it means and what lowers the cost.
+    """
+    from coverage_sim.record.analysis import START_UP_S
+
+    within = result.get('within_one_period')
+    if result.get('mode') != 'realtime' or within is None:
+        return []
+    later = result.get('within_one_period_from_start_up')
+    lines = [f'[coverage] real time: {100 * within:.1f} % of the commands came within one '
+             f'period' + (f' ({100 * later:.1f} % from t = {START_UP_S:g} s)'
+                          if later is not None else '')]
+    if (later if later is not None else within) < KEPT_UP:
+        lines.append('[coverage] WARNING: the machine did not keep up: late commands leave '
+                     "the robots on older commands or stopped by the driver's timeout (jerky "
+                     'motion, slower coverage than in lockstep)'
+                     + ('; container mode (--robots-per-process K) receives each state once '
+                        'per process' if result.get('robots_per_process', 1) == 1 else '')
+                     + '; `coverage bench --only 4,7` measures the machine; see '
+                     'docs/architecture.md, known limitations')
+    return lines
