@@ -354,3 +354,33 @@ def test_a_neighbours_broadcast_drift_widens_the_pairs_margin_in_both_modes():
     # the potential repels from farther off
     near = ((0.5, 0.5), 0.0, 0, (1.5, 0.5), [(0.5 + 0.3, 0.5)], [1])
     assert stage(True, 0.02).steer(*near).gradient != stage(True, 0.0).steer(*near).gradient
+
+
+def test_the_potential_gives_no_speed_toward_a_neighbour_it_finds_in_contact():
+    # Within the grown contact distance V_a is infinite and its term saturated, so the law's
+    # speed saturates whatever the heading: the filter lets a robot leave, not come closer,
+    # at the heading of the tick's start or of its end (a robot reversing while it turns).
+    from coverage_agents.core.agent_core import AgentCore
+    from coverage_agents.core.avoidance import Steering, grown_radius, margins
+
+    stage = AgentCore(agent_config({'avoidance': True, 'radius': 0.13,
+                                    'repulsion_radius': 0.338, 'detection_radius': 0.39,
+                                    'safety_sigmas': 3.0})).avoidance
+    config, steer = stage.config, Steering(goal=(1.0, 1.0), active=1)
+    me, near, far = (1.0, 1.0), [(1.262, 1.0)], [(1.40, 1.0)]   # 2 mm and 14 cm apart
+    assert 2.0 * grown_radius(config, margins(config, 0.01)[0]) > 0.262 > 0.26
+
+    def speed(others, theta, v, w=0.0, spread=0.01):
+        return stage.filter(me, theta, v, others, steer, spread=spread, w_desired=w)[0]
+
+    assert speed(near, 0.0, 0.2) == 0.0                  # forward, into it
+    assert speed(near, 0.0, -0.2) == -0.2                # backing out
+    assert speed(near, math.pi / 2 + 0.05, 0.2) == 0.2   # past it, a little away
+    # backing away at the start of the tick, into it at its end (turning 0.4 rad)
+    assert speed(near, math.pi / 2 - 0.1, -0.2) == -0.2
+    assert speed(near, math.pi / 2 - 0.1, -0.2, w=8.0) == 0.0
+    assert speed(far, 0.0, 0.2) == 0.2                   # beyond the grown contact
+    assert speed(near, 0.0, 0.2, spread=0.0) == 0.2      # exact poses: 2 mm is no contact
+    # the other modes pass the law's speed on (none) or filter it their way (barrier)
+    assert AgentCore(agent_config({'radius': 0.13})).avoidance.filter(
+        me, 0.0, 0.2, near, steer, spread=0.01, w_desired=8.0)[0] == 0.2

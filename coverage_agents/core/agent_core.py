@@ -336,7 +336,7 @@ class AgentCore:
                                         [s.robot_id for s in neighbours], spread=spread)
         command = self._law(own, steering, dt)
         v_d, repulsing = self.avoidance.filter(position, own.theta, command.v, others,
-                                               steering, spread=spread)
+                                               steering, spread=spread, w_desired=command.w)
         command = replace(command, v=v_d)
         tau_r, tau_l = self._actuate(own, command, dt)
         return StepResult(

@@ -102,10 +102,10 @@ class Avoidance:
 
     def filter(self, position: Point, theta: float, v_desired: float,
                others: Sequence[Point], steering: Steering,
-               spread: float = 0.0) -> tuple[float, int]:
-        """The forward speed [m/s] to command instead of ``v_desired`` (the law's, limited),
-        and how many avoidance terms acted in the step (``steering`` is this step's
-        :meth:`steer`).
+               spread: float = 0.0, w_desired: float = 0.0) -> tuple[float, int]:
+        """The forward speed [m/s] to command instead of ``v_desired`` (the law's, limited,
+        with the yaw rate ``w_desired`` [rad/s] beside it), and how many avoidance terms
+        acted in the step (``steering`` is this step's :meth:`steer`).
         """
         return v_desired, steering.active
 
@@ -128,6 +128,32 @@ class Potential(Avoidance):
         return Steering(goal=target, gradient=(gx, gy), speed=speed, active=count,
                         noise_gain=max(1.0, term * count), term_gain=max(1.0, term))
 
+    def filter(self, position: Point, theta: float, v_desired: float,
+               others: Sequence[Point], steering: Steering,
+               spread: float = 0.0, w_desired: float = 0.0) -> tuple[float, int]:
+        """No speed toward a neighbour the potential finds in contact: closer than twice
+        its grown radius (:func:`grown_radius`; the bodies themselves without uncertainty).
+        There V_a is infinite and its term saturated, so the law's speed along the heading
+        saturates too, whatever the angle between the heading and the way out, and a robot
+        turning fast while it drives (reversing at 0.2 m/s and 8.6 rad/s in a run seen) went
+        into the neighbour it should leave. The heading at the tick's start and at its end
+        are checked (the motion of the tick lies between them, a turn of less than a half
+        turn); the robot turns in place until its way leads out.
+        """
+        if v_desired == 0.0 or not others:
+            return v_desired, steering.active
+        c = self.config
+        contact = 2.0 * grown_radius(c, margins(c, spread)[0])
+        px, py = float(position[0]), float(position[1])
+        sign = 1.0 if v_desired > 0.0 else -1.0
+        near = [(float(q[0]) - px, float(q[1]) - py) for q in others]
+        near = [(dx, dy) for dx, dy in near if dx * dx + dy * dy <= contact * contact]
+        for heading in (theta, theta + w_desired * c.period):
+            ux, uy = sign * math.cos(heading), sign * math.sin(heading)
+            if any(dx * ux + dy * uy > 0.0 for dx, dy in near):
+                return 0.0, steering.active
+        return v_desired, steering.active
+
 
 class Barrier(Avoidance):
     """The barrier-certificate safety filter on the forward speed, beyond the paper."""
@@ -142,7 +168,7 @@ class Barrier(Avoidance):
 
     def filter(self, position: Point, theta: float, v_desired: float,
                others: Sequence[Point], steering: Steering,
-               spread: float = 0.0) -> tuple[float, int]:
+               spread: float = 0.0, w_desired: float = 0.0) -> tuple[float, int]:
         safe = barrier(position, theta, others, v_desired, self.config,
                        margins(self.config, spread))
         return safe.v, safe.active
@@ -180,6 +206,17 @@ def detected(position: Sequence[float], others: Sequence[Sequence[float]],
             if math.hypot(float(q[0]) - px, float(q[1]) - py) <= config.detection_radius]
 
 
+def grown_radius(config: AgentConfig, margin: float) -> float:
+    """The radius [m] V_a takes a robot to have with the pair margin ``margin`` [m]: grown by
+    half of it (the contact distance 2r by all of it), by at most a quarter of the band
+    R_r - 2r, so that the band stays as wide as it can.
+    """
+    if not margin > 0.0:
+        return config.radius
+    return config.radius + min(0.5 * margin,
+                               0.25 * (config.repulsion_radius - 2.0 * config.radius))
+
+
 def potential(position: Sequence[float], theta: float, target: Sequence[float],
               others: Sequence[Sequence[float]], own_id: int, other_ids: Sequence[int],
               config: AgentConfig, margin: float = 0.0) -> tuple[float, float, int, float | None]:
@@ -197,9 +234,7 @@ def potential(position: Sequence[float], theta: float, target: Sequence[float],
     xy = [others[k] for k in near]
     ids = [other_ids[k] for k in near]
     c = config
-    radius = c.radius
-    if margin > 0.0:
-        radius += min(0.5 * margin, 0.25 * (c.repulsion_radius - 2.0 * c.radius))
+    radius = grown_radius(c, margin)
     if c.avoidance_step == 'implicit':
         gx, gy, count = implicit_repulsion(position, target, xy, c.domain, radius,
                                            c.repulsion_radius, c.repulsion_gradient_max,
