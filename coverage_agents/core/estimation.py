@@ -327,7 +327,6 @@ class Estimator:
         return out, q
 
 
-
 def _sandwich(p: Matrix, fxt: float, fxv: float, fxw: float, fyt: float, fyv: float,
               fyw: float, ftw: float, fvv: float, fww: float) -> Matrix:
     """F P F^T for the Jacobian F of :meth:`Estimator._propagate`: rows (1, 0, fxt, fxv,

@@ -45,7 +45,7 @@ FUTURE_TOLERANCE = 1.0
 #: the reader reliable and 200 deep, a container of 10 agents that fell behind at the start
 #: (s3_bimodal, target noise) answered its backlog in order for the whole run, 0.4-0.7 % of
 #: the commands within one period and the swarm paralysed by the driver's timeout; newest,
-#: 72.9-90.8 % and the swarm covered.
+#: 72.9-90.8 % and the swarm covered (not on every seed: docs/architecture.md, QoS).
 MEASUREMENT_READERS = {
     'reliable': RELIABLE,
     'best_effort': QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
