@@ -7,7 +7,6 @@ import json
 import math
 import re
 import subprocess
-import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -125,62 +124,6 @@ def drive_one_robot(tmp_path, odometry: int, **answering) -> tuple[Driver, str]:
         driver.close()
         stop(sim)
     return driver, log.read_text()
-
-
-class CommandWatch(GraphNode):
-    """A test node: the stamps of robot 0's odometry and of its agent's commands (with the
-    wall time each command came)."""
-
-    def __init__(self, domain: int) -> None:
-        super().__init__(domain, 'command_watch')
-        self.odometry: list[float] = []
-        self.commands: list[tuple[float, float]] = []
-        self.node.create_subscription(
-            Odometry, '/robot_0/odom',
-            lambda m: self.odometry.append(from_stamp(m.header.stamp)), RELIABLE)
-        self.node.create_subscription(
-            WheelTorques, '/robot_0/wheel_torques',
-            lambda m: self.commands.append((time.monotonic(), from_stamp(m.header.stamp))),
-            RELIABLE)
-
-
-@pytest.mark.parametrize('reader', ['newest', 'reliable'])
-def test_a_real_time_agent_that_fell_behind_answers_its_newest_odometry(tmp_path, reader):
-    # An agent held up for a second (SIGSTOP) finds 20 odometry messages waiting. A command
-    # answering an old one comes late and is not applied: with the real-time reader (newest,
-    # what coverage run gives) it answers the newest; a reliable reader 200 deep answers the
-    # whole backlog in order, each command as late as the one before (all of it: a staleness
-    # of 5 s keeps the agent from refusing the older ones).
-    import signal
-    domain = private_domain()
-    sim = start_node('simulator', tmp_path / 'sim.log', domain, '-p', 'robot_count:=1', '-p',
-                     'mode:=realtime', '-p', 'startup_timeout:=5.0', '-p', 'settle_time:=0.0',
-                     '-p', 'duration:=60.0', *NO_AUTH)
-    agent = start_node('agent', tmp_path / 'agent.log', domain, '-r', '__ns:=/robot_0', '-p',
-                       'robot_id:=0', '-p', 'expected_robots:=1', '-p', 'staleness:=5.0',
-                       '-p', f'measurement_reliability:={reader}', *NO_AUTH)
-    watch = CommandWatch(domain)
-    try:
-        assert watch.wait_for(lambda: len(watch.commands) >= 10, 60.0), \
-            (tmp_path / 'agent.log').read_text()[-2000:]
-        agent.send_signal(signal.SIGSTOP)
-        watch.wait_for(lambda: False, 1.0)
-        newest, resumed = watch.odometry[-1], time.monotonic()
-        agent.send_signal(signal.SIGCONT)
-        watch.wait_for(lambda: False, 1.0)
-    finally:
-        watch.close()
-        stop(agent)
-        stop(sim)
-    # the answers, after it resumed, to odometry older than the newest when it resumed
-    stale = [stamp for wall, stamp in watch.commands
-             if wall > resumed and stamp < newest - 0.075]
-    answered = [stamp for wall, stamp in watch.commands if wall > resumed]
-    assert answered and max(answered) >= newest     # it went on answering
-    if reader == 'newest':
-        assert len(stale) <= 3, stale
-    else:
-        assert len(stale) >= 15, stale
 
 
 def test_the_drivers_command_timeout_stops_a_robot_whose_agent_fell_silent(tmp_path):
@@ -337,10 +280,10 @@ def test_real_time_agents_read_the_states_best_effort_lockstep_ones_reliably(tmp
     assert 'state_reliability' in bad.stderr and 'sometimes' in bad.stderr
 
 
-@pytest.mark.parametrize('mode, reliability, measurements', [
-    ('lockstep', 'reliable', 'reliable'), ('realtime', 'best_effort', 'newest')])
-def test_coverage_run_gives_its_agents_the_readers_of_its_mode(tmp_path, mode, reliability,
-                                                               measurements):
+@pytest.mark.parametrize('mode, reliability', [('lockstep', 'reliable'),
+                                               ('realtime', 'best_effort')])
+def test_coverage_run_gives_its_agents_the_state_reliability_of_its_mode(tmp_path, mode,
+                                                                       reliability):
     import yaml
 
     from coverage_sim.tools.run_setup import prepare
@@ -348,7 +291,6 @@ def test_coverage_run_gives_its_agents_the_readers_of_its_mode(tmp_path, mode, r
     files = prepare(load_scenario(Path(S1)), tmp_path / 'run', mode)
     params = yaml.safe_load(files['agents'].read_text())['/**']['ros__parameters']
     assert params['state_reliability'] == reliability
-    assert params.get('measurement_reliability', 'reliable') == measurements
 
 
 def test_lockstep_publishes_synchronously_real_time_not_unless_the_user_says_so(

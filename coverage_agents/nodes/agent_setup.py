@@ -68,12 +68,9 @@ EXTRA_PARAMETERS = {
     **AUTH_PARAMETERS,
     'measurement_reliability': ('reliable', 'QoS of the reader of its own measurements (odom '
                                             'or pose): reliable (lockstep needs every one; '
-                                            'matches reliable writers only), best_effort '
-                                            '(keep last 5; matches every writer: '
-                                            'motion-capture drivers publish with the '
-                                            'sensor-data QoS) or newest (best effort, keep '
-                                            'last 1: real time, an agent behind answers the '
-                                            'newest, never a backlog).'),
+                                            'matches reliable writers only) or best_effort '
+                                            '(matches every writer: motion-capture drivers '
+                                            'publish with the sensor-data QoS).'),
 }
 
 

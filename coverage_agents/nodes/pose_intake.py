@@ -38,22 +38,13 @@ from coverage_agents.nodes.ros_common import RELIABLE
 #: How far [s, sim time] a measurement's stamp may lead the simulator's clock (/clock).
 FUTURE_TOLERANCE = 1.0
 #: The readers of the ``measurement_reliability`` parameter: reliable (the simulator's
-#: writers; lockstep needs every measurement), best effort as rclcpp's SensorDataQoS (keep
-#: last 5), which matches every writer, the motion-capture drivers' too, or newest (best
-#: effort, keep last 1): an agent that fell behind answers the newest measurement and never a
-#: backlog. A real-time command answering an older one comes late, and is not applied: with
-#: the reader reliable and 200 deep, a container of 10 agents that fell behind at the start
-#: (s3_bimodal, target noise) answered its backlog in order for the whole run, 0.4-0.7 % of
-#: the commands within one period and the swarm paralysed by the driver's timeout; newest,
-#: 72.9-90.8 % and the swarm covered (not on every seed: docs/architecture.md, QoS).
+#: writers; lockstep needs every measurement), or best effort as rclcpp's SensorDataQoS
+#: (keep last 5), which matches every writer, the motion-capture drivers' too.
 MEASUREMENT_READERS = {
     'reliable': RELIABLE,
     'best_effort': QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
                               reliability=ReliabilityPolicy.BEST_EFFORT,
-                              durability=DurabilityPolicy.VOLATILE),
-    'newest': QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.BEST_EFFORT,
-                         durability=DurabilityPolicy.VOLATILE)}
+                              durability=DurabilityPolicy.VOLATILE)}
 
 
 @dataclass(frozen=True)

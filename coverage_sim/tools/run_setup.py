@@ -244,11 +244,9 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
         agent.setdefault('staleness', REALTIME_STALENESS)
         if not scenario.sensing.exact:
             agent.setdefault('model_acceleration_error', REALTIME_ACCELERATION_ERROR)
-    if mode == 'realtime':   # lockstep needs every measurement
-        # Odometry at the control rate: the newest only (pose_intake.MEASUREMENT_READERS says
-        # why); a pose as a motion-capture driver's writer has it (the sensor-data QoS).
-        agent['measurement_reliability'] = 'best_effort' \
-            if scenario.sensing.pose_output == 'pose' else 'newest'
+    if scenario.sensing.pose_output == 'pose' and mode == 'realtime':
+        # as a motion-capture driver's writer (sensor-data QoS); lockstep needs every one
+        agent['measurement_reliability'] = 'best_effort'
     for key, value in agent.items():
         if isinstance(value, list):
             agent[key] = [float(v) for v in value]
