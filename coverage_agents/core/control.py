@@ -319,9 +319,10 @@ def implicit_repulsion(position: Sequence[float], target: Sequence[float],
     # than R_r / 2 + reach from p has no term at such a step (REACH_MARGIN is far above the
     # rounding of the distances), so the edges are looked at only when one is that near, or
     # for a longer step: the sums are the same to the bit.
-    reach = 2.0 * c * math.hypot(ex, ey) + REACH_STEP
-    walls_near = domain is not None and (
-        domain.boundary_distance((px, py)) < 0.5 * repulsion_radius + reach + REACH_MARGIN)
+    explicit = c * math.hypot(ex, ey)   # the length of the explicit step
+    edge = domain.boundary_distance((px, py)) if domain is not None else math.inf
+    reach = 2.0 * explicit + REACH_STEP
+    walls_near = edge < 0.5 * repulsion_radius + reach + REACH_MARGIN
 
     def field(dx: float, dy: float) -> Repulsion:
         # repulsion(p + 2 delta) + wall_repulsion(p + delta), added as those two sums are
@@ -340,8 +341,7 @@ def implicit_repulsion(position: Sequence[float], target: Sequence[float],
     rep0 = field(0.0, 0.0)
     if not math.isfinite(rep0.value):
         return rep0.gx, rep0.gy, rep0.count
-    if not others and (domain is None or domain.boundary_distance((px, py)) >=
-                       0.5 * repulsion_radius + c * math.hypot(ex, ey)):
+    if not others and edge >= 0.5 * repulsion_radius + explicit:
         return 0.0, 0.0, 0   # nothing within reach of this tick's step
     # The explicit step (along the heading, if given): where no term acts, it is the minimizer
     # (V_a >= 0 only adds to the quadratic, whose minimum it is).
