@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import signal
 import subprocess
 import time
 
@@ -93,12 +94,16 @@ def test_a_lockstep_run_with_changing_densities_equals_the_reference(tmp_path):
 
 
 def test_a_density_sent_by_hand_reaches_every_agent_of_a_real_time_run(tmp_path):
+    # The run ends when the test says so, not at a set time: `coverage density publish` takes
+    # seconds to start, match the readers and hear the clock, and more on a loaded machine
+    # (in CI a density sent into an 8 s run came after its end). Its exit means every reader
+    # acknowledged the density and it then lingered its keep-alive (5 s), ticks past its stamp.
     out = tmp_path / 'rt'
     domain = private_domain()
     density = tmp_path / 'bimodal.yaml'
     density.write_text(BIMODAL + '\n')
     cmd = [str(executable('coverage')), 'run', S1, '--out', str(out), '--no-progress',
-           '--seed', '4', '--set', 'robots.count=5', '--duration', '8', '--mode', 'realtime']
+           '--seed', '4', '--set', 'robots.count=5', '--duration', '120', '--mode', 'realtime']
     proc = subprocess.Popen(cmd, env=ros_env(domain), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, cwd=ROOT)
     try:
@@ -109,6 +114,7 @@ def test_a_density_sent_by_hand_reaches_every_agent_of_a_real_time_run(tmp_path)
             time.sleep(0.1)
         time.sleep(3.0)      # the swarm covers the Gaussian for a few seconds first
         sent = coverage(['density', 'publish', str(density), '--scenario', S1], domain, 60)
+        proc.send_signal(signal.SIGINT)
         output = proc.communicate(timeout=300)[0].decode()
     finally:
         if proc.poll() is None:
@@ -123,10 +129,10 @@ def test_a_density_sent_by_hand_reaches_every_agent_of_a_real_time_run(tmp_path)
     # it is checked below.
     readers = int(re.search(r'sent to (\d+) reader\(s\)', sent.stdout).group(1))
     assert 1 <= readers <= 7, sent.stdout
-    assert proc.returncode == 0, output
+    assert proc.returncode == 130 and 'interrupted' in output, output   # (the SIGINT)
     summary = json.loads((out / 'summary.json').read_text())
     (switch,) = summary['density_switches']
-    assert 1.0 < switch['t_s'] < 8.0 and len(switch['means']) == 2
+    assert 1.0 < switch['t_s'] < summary['sim_time_s'] - 1.0 and len(switch['means']) == 2
     took = summary['density_adoption'][0]
     assert took['agents'] == took['of'] == 5, took
     data = read_bag(out / 'bag')
