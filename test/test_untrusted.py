@@ -8,6 +8,7 @@ import json
 import math
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -22,7 +23,17 @@ from coverage_agents.messages.ros_math import from_stamp
 from coverage_agents.messages.wire import decode_odometry, encode_odometry
 from coverage_agents.nodes.ros_common import LATCHED, RELIABLE, to_time
 from coverage_sim.record.analysis import read_bag
-from ros_helpers import ROOT, GraphNode, coverage, executable, private_domain, ros_env
+from coverage_sim.world.reference import simulate
+from coverage_sim.world.scenario import load_scenario
+from ros_helpers import (
+    ROOT,
+    GraphNode,
+    coverage,
+    executable,
+    private_domain,
+    ros_env,
+    wait_for_line,
+)
 
 pytestmark = pytest.mark.ros
 S1 = str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')
@@ -161,6 +172,41 @@ def test_foreign_and_absurd_samples_leave_every_result_as_without_them(tmp_path)
     # named, throttled to one line per kind every 2 s
     assert re.search(r'rejected agent state of robot [1234]: (unsigned|wrong tag)', logs)
     assert '2 writers of /robot_4/odom' in (dirty / 'logs' / 'robot_4.log').read_text()
+
+
+def test_a_second_run_started_on_the_domain_of_a_running_one_never_starts_and_changes_nothing(
+        tmp_path):
+    # Once, the second run started: the first run's readers passed for its own, its recorder
+    # missed its first 13 ticks, and the analysis began at t = 0.65 s without saying so.
+    domain = private_domain()
+    first, second = tmp_path / 'first', tmp_path / 'second'
+    args = ['--no-progress', '--seed', '4', '--set', 'robots.count=5']
+    proc = subprocess.Popen([str(executable('coverage')), 'run', S1, '--out', str(first),
+                             *args, '--duration', '600'], env=ros_env(domain),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for_line(first / 'logs' / 'simulator.log', 'every agent is connected', 60)
+        res = coverage(['run', S1, '--out', str(second), *args, '--duration', '4',
+                        '--set', 'simulator.startup_timeout=6'], domain, 120)
+        proc.send_signal(signal.SIGINT)    # the first run ends when the second has given up
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert 'the simulator exited with code 5 (1 other publisher(s) of /clock on ' \
+        f'ROS_DOMAIN_ID {domain}: another run' in res.stderr, res.stderr
+    log = (second / 'logs' / 'simulator.log').read_text()
+    assert 'tick 0 waits until it is gone' in log and 'tick 1' not in log
+    # The first run: every tick from 0 in its bag, the reference engine's states exactly.
+    assert proc.returncode == 130, err
+    data = read_bag(first, key=load_key(first / 'team.key'))
+    assert data.t[0] == 0.0 and len(data.t) > 100
+    ref = simulate(load_scenario(first / 'scenario.yaml'), ticks=len(data.t) - 1)
+    assert np.abs(data.states - ref.states).max() < 1e-9
+    summary = json.loads((first / 'summary.json').read_text())
+    assert summary['contested'] == [] and summary['dropped_robots'] == []
 
 
 def test_a_run_on_a_busy_machine_closes_its_bag_with_every_message(tmp_path):

@@ -189,8 +189,10 @@ class Session:
             self.report_exits()
             if sim_rc is not None:
                 if sim_rc != 0:
-                    print(f'\n[coverage] ERROR: the simulator exited with code {sim_rc}; see '
-                          f'{self.out}/logs/simulator.log', file=sys.stderr)
+                    why = last_error(self.out / 'logs' / 'simulator.log')
+                    print(f'\n[coverage] ERROR: the simulator exited with code {sim_rc}'
+                          + (f' ({why})' if why else '') + f'; see {self.out}/logs/simulator.log',
+                          file=sys.stderr)
                     self.dump_stacks()
                     return 1
                 return 0
@@ -436,6 +438,20 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
         signal.signal(signal.SIGTERM, previous_term)
         signal.signal(signal.SIGINT, previous_int)
     return session.report(code)
+
+
+def last_error(log: Path) -> str:
+    """The message of the last ERROR line of a node's log ('' when there is none): why it
+    ended, in the runner's own output.
+    """
+    try:
+        lines = log.read_text(errors='replace').splitlines()
+    except OSError:
+        return ''
+    for line in reversed(lines):
+        if line.startswith('[ERROR]'):
+            return line.split(']: ', 1)[-1].strip()
+    return ''
 
 
 def lateness_report(result: dict[str, Any]) -> list[str]:

@@ -20,6 +20,7 @@ from std_msgs.msg import String
 from coverage_agents.core.config import command_topic
 from coverage_agents.nodes.ros_common import (
     AGENT_STATES_TOPIC,
+    CLOCK_TOPIC,
     LATCHED,
     RECORDER_READY_TOPIC,
     SIM_STATUS_TOPIC,
@@ -28,6 +29,11 @@ from coverage_agents.nodes.ros_common import (
 
 #: Exit code of a lockstep run whose barrier has no robot left to wait for.
 EXIT_NO_ROBOTS = 4
+#: Exit code of a simulator that found another one on its ROS domain for all of its start-up
+#: wait (``startup_timeout``): it never published a tick.
+EXIT_ANOTHER_SIMULATOR = 5
+#: [s] wall clock between the warnings of a start held by another simulator.
+ANOTHER_SIMULATOR_WARNING_PERIOD = 5.0
 
 
 class TickLoop:
@@ -55,6 +61,7 @@ class TickLoop:
         self.settle_time = float(p['settle_time'])
         self.status_subscribers = int(p['status_subscribers'])
         self.recorder_ready = False
+        self.another_warned = -float('inf')   # when another simulator was last warned of
         if self.expect_recorder:
             self.create_subscription(String, RECORDER_READY_TOPIC, self.on_recorder_ready,
                                      LATCHED)
@@ -101,6 +108,8 @@ class TickLoop:
         if self.started:
             return True
         now = time.monotonic()
+        if self.another_simulator(now):
+            return False
         if self.connected_at is None and self.connected():
             self.connected_at = now
             self.get_logger().info('every agent is connected')
@@ -113,6 +122,32 @@ class TickLoop:
             self.start_wall = now
             self.publish_tick()
         return False
+
+    def another_simulator(self, now: float) -> bool:
+        """True while another node publishes the clock on this ROS domain (another run started
+        on the same ROS_DOMAIN_ID, a bag played with its clock): its robots' readers would pass
+        for this run's (:meth:`connected`), its recorder would seem this run's, and the two
+        runs' odometry, states and commands would mix. The start waits (the remains of a
+        simulator killed moments ago leave the graph within their DDS lease) with a warning
+        every ANOTHER_SIMULATOR_WARNING_PERIOD; past ``startup_timeout`` the simulator ends
+        with EXIT_ANOTHER_SIMULATOR, never having published a tick.
+        """
+        others = self.count_publishers(CLOCK_TOPIC) - 1
+        if others <= 0:
+            return False
+        self.connected_at = None
+        what = (f'{others} other publisher(s) of {CLOCK_TOPIC} on ROS_DOMAIN_ID '
+                f'{self.context.get_domain_id()}: another run (or a bag played with its '
+                f'clock) is on this domain')
+        if now - self.start_wall > self.startup_timeout:
+            self.get_logger().error(f'{what}; not starting (give this run a ROS_DOMAIN_ID of '
+                                    f'its own); ending with code {EXIT_ANOTHER_SIMULATOR}')
+            end_process(self, EXIT_ANOTHER_SIMULATOR)
+        elif now - self.another_warned >= ANOTHER_SIMULATOR_WARNING_PERIOD:
+            self.another_warned = now
+            self.get_logger().warning(f'{what}; tick 0 waits until it is gone (at most '
+                                      f'startup_timeout, {self.startup_timeout:g} s)')
+        return True
 
     def on_lockstep_timer(self) -> None:
         """Start once connected."""
