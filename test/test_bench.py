@@ -68,6 +68,30 @@ def test_the_machine_capacity_is_a_share_of_the_cores():
     assert 0 < c['cpu_share'] <= 1.05       # CPU over wall of one-threaded loops
 
 
+
+def test_the_ab_table_runs_each_pair_side_by_side_and_says_what_b_changed(tmp_path):
+    out = tmp_path / 'bench'
+    res = subprocess.run([str(executable('coverage')), 'bench', '--out', str(out), '--only',
+                          '9', '--ab-pairs', '1', '--ab-n', '3', '--ab-case', 's1_gaussian',
+                          '--ab-duration', '1', '--ab', 'authentication=off',
+                          '--ab-domain-b', str(private_domain())],
+                         capture_output=True, text=True, timeout=300,
+                         env=ros_env(private_domain()))
+    assert res.returncode == 0, res.stderr
+    assert not (out / 'ab.failed.txt').exists()
+    rows = {r['role']: r for r in csv.DictReader(open(out / 'ab.csv'))}
+    assert set(rows) == {'agent', 'simulator', 'recorder', 'visualizer', 'runner', 'all'}
+    for r in rows.values():
+        a, b = float(r['A_cpu_ms_per_tick']), float(r['B_cpu_ms_per_tick'])
+        assert a > 0 and b > 0, r
+        # one pair: its ratio is the median, the least and the largest
+        assert float(r['ratio_min']) == float(r['ratio_median']) == float(r['ratio_max'])
+        assert float(r['ratio_median']) == pytest.approx(b / a, rel=0.03), r
+    text = (out / 'ab.md').read_text()
+    assert 'B sets authentication=off' in text
+    assert "The scenarios B ran differ from A's in: authentication." in text
+
+
 @pytest.mark.slow
 def test_the_realtime_table_reports_lateness_and_a_failing_table_ends_only_itself(tmp_path):
     out = tmp_path / 'bench'

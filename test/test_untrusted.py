@@ -180,14 +180,14 @@ def test_a_second_run_started_on_the_domain_of_a_running_one_never_starts_and_ch
     # missed its first 13 ticks, and the analysis began at t = 0.65 s without saying so.
     domain = private_domain()
     first, second = tmp_path / 'first', tmp_path / 'second'
-    args = ['--no-progress', '--seed', '4', '--set', 'robots.count=5']
+    args = ['--no-progress', '--no-markers', '--seed', '4', '--set', 'robots.count=3']
     proc = subprocess.Popen([str(executable('coverage')), 'run', S1, '--out', str(first),
                              *args, '--duration', '600'], env=ros_env(domain),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert wait_for_line(first / 'logs' / 'simulator.log', 'every agent is connected', 60)
         res = coverage(['run', S1, '--out', str(second), *args, '--duration', '4',
-                        '--set', 'simulator.startup_timeout=6'], domain, 120)
+                        '--set', 'simulator.startup_timeout=4'], domain, 120)
         proc.send_signal(signal.SIGINT)    # the first run ends when the second has given up
         _, err = proc.communicate(timeout=120)
     finally:

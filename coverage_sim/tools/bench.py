@@ -15,7 +15,10 @@ and markdown into DIR, each a median over repeats with its spread, all in one ru
    quadrature (coverage_sim/tools/peer.py; ``make bench-peer`` installs the peer);
 7. real time: s3_bimodal (--rt-case) on the wall clock per N (and seed): real-time factor, command
    lateness (p50, p99, max; the share within one period), command timeouts, collisions,
-   boundary exits, final MSE and the largest |w|.
+   boundary exits, final MSE and the largest |w|;
+9. A/B (only when asked for: ``--only 9``): the CPU per tick of each role with and without a
+   scenario override (``--ab KEY=VALUE``), the two runs of each pair side by side
+   (coverage_sim/tools/bench_ab.py).
 
 A table that fails (a child that hangs past its timeout is ended by its PID) writes why into
 DIR/<table>.failed.txt; the other tables are still measured and written.
@@ -323,8 +326,20 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--only', default='1,2,3,4,5,6,7',
                     help='which tables (5 and 7 always measure 4 first, their ceiling; 5 '
                          'also gives table 8, the cost model)')
+    ap.add_argument('--ab', action='append', default=[], metavar='KEY=VALUE',
+                    help='table 9: the override of run B of each pair, e.g. --ab '
+                         'authentication=off (none: an A/A, the noise floor)')
+    ap.add_argument('--ab-pairs', type=int, default=6, help='pairs of table 9')
+    ap.add_argument('--ab-n', type=int, default=20, help='N of table 9')
+    ap.add_argument('--ab-k', type=int, default=1, help='K robots per process, table 9')
+    ap.add_argument('--ab-case', default='s3_bimodal', help='scenario of table 9')
+    ap.add_argument('--ab-mode', choices=['lockstep', 'realtime'], default='lockstep',
+                    help='timing mode of table 9')
+    ap.add_argument('--ab-duration', type=float, default=6.0, help='sim seconds, table 9')
+    ap.add_argument('--ab-domain-b', type=int, default=None,
+                    help="ROS_DOMAIN_ID of the B runs of table 9 (default: the bench's + 1)")
     ap.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
-                    help='override a scenario field in every ROS run of tables 5 and 7, e.g. '
+                    help='override a scenario field in every ROS run of tables 5, 7 and 9, e.g. '
                          '--set authentication=off')
     return ap
 
@@ -335,7 +350,7 @@ def tables(only: set[int]) -> list[int]:
     """
     if only & {5, 7}:
         only = only | {4}
-    return [t for t in (1, 2, 3, 4, 7, 5, 6) if t in only]
+    return [t for t in (1, 2, 3, 4, 7, 5, 6, 9) if t in only]
 
 
 def measure(args: argparse.Namespace, out: Path, table: int, domain: int,
@@ -365,12 +380,17 @@ def measure(args: argparse.Namespace, out: Path, table: int, domain: int,
         if rows:
             text += '\n' + system.table_cost_model(out, rows, state.get('cost_us', 0.0))
         return text
+    if table == 9:
+        from coverage_sim.tools.bench_ab import table_ab
+        return table_ab(out, args.ab_case, args.ab_n, args.ab_k, args.ab_duration, args.ab_mode,
+                        args.ab_pairs, args.ab, (domain, domain + 1 if args.ab_domain_b is None
+                                                 else args.ab_domain_b))
     return table_peer(out, args.repeats, [int(x) for x in args.peer_sizes.split(',')],
                       args.peer_check, args.peer_threads)
 
 
 NAMES = {1: 'agent_step', 2: 'accuracy', 3: 'swarm_step', 4: 'transport', 5: 'system',
-         6: 'peer', 7: 'realtime'}
+         6: 'peer', 7: 'realtime', 9: 'ab'}
 
 
 def main(argv: list[str] | None = None) -> int:
