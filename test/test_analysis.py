@@ -113,6 +113,34 @@ def test_a_bag_cut_off_mid_file_is_analysed_up_to_its_end(tmp_path):
     assert (tmp_path / 'cut_out' / 'figures' / 'panels.png').is_file()
 
 
+@pytest.mark.ros
+def test_a_bag_that_misses_the_start_of_its_run_says_so(recorded, tmp_path):
+    # A copy of the run's bag without the odometry of its first 13 ticks (as a recorder that
+    # matched the simulator late would have it): analysed from tick 13, and told.
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    late = tmp_path / 'late'
+    with Reader(recorded / 'bag') as reader, \
+            Writer(late, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        out = {c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data,
+                                           rihs01=c.digest, serialization_format='cdr',
+                                           offered_qos_profiles=c.ext.offered_qos_profiles)
+               for c in reader.connections}
+        for conn, stamp, raw in reader.messages():
+            if conn.topic.endswith('/odom'):
+                header = store.deserialize_cdr(raw, conn.msgtype).header.stamp
+                if header.sec + 1e-9 * header.nanosec < 0.64:
+                    continue
+            writer.write(out[conn.id], stamp, raw)
+    full, cut = read_bag(recorded), read_bag(late)
+    assert cut.t[0] == pytest.approx(0.65) and len(cut.t) == len(full.t) - 13
+    assert np.array_equal(cut.states, full.states[13:])
+    assert any('misses the start of the run' in w and 'tick 13 (t = 0.65 s)' in w
+               for w in cut.warnings), cut.warnings
+    assert not any('misses the start' in w for w in full.warnings)
+
+
 def test_a_bag_without_odometry_names_the_missing_topics(tmp_path):
     bag = scenario_only_bag(tmp_path / 'bag', load_scenario(S1, ['robots.count=2']).raw)
     with pytest.raises(BagError, match=r"missing topics \['/robot_0/odom', '/robot_1/odom'\]"):

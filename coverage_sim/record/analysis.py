@@ -195,7 +195,8 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None,
              key: TeamKey | None = None) -> RunData:
     """Read a rosbag2 directory written by the recorder (or with the same topics), or a run
     directory holding one in bag/. Ticks where some robot's odometry is missing (the end of a
-    truncated bag) are left out. The scenario is the bag's own (/coverage/scenario), or
+    truncated bag) are left out, each said in ``warnings``, and so is a bag whose first
+    complete tick is not tick 0. The scenario is the bag's own (/coverage/scenario), or
     ``scenario_file`` for a bag recorded without one (given for a bag that has one, it is
     used and a warning says when they differ). With the team's ``key`` the states and
     statuses are checked too (:meth:`SampleCheck.agent_state`), each rejection counted.
@@ -223,6 +224,11 @@ def read_bag(path: str | Path, scenario_file: str | Path | None = None,
     if len(complete) < len(ticks):
         warnings.append(f"{path}: {len(ticks) - len(complete)} tick(s) without every robot's "
                         f'odometry left out')
+    if complete and complete[0] > 0:
+        warnings.append(f"{path}: the bag misses the start of the run: its first tick with "
+                        f"every robot's odometry is tick {complete[0]} (t = "
+                        f'{complete[0] / scenario.control_rate:.2f} s); the initial values '
+                        f'(H, MSE) are of that tick')
     states = np.array([[samples.odom[(k, i)] for i in range(n)] for k in complete])
     tq, vel = command_arrays(scenario.command_interface, np.array(
         [[samples.commands.get((k, i), (math.nan, math.nan)) for i in range(n)]
