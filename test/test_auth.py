@@ -223,6 +223,48 @@ def test_statuses_torques_and_odometry_tags_verify_and_forgeries_do_not():
     assert verifier.check(auth.TWIST, 4, tt.sequence, tt.tag_of(4), auth.twist_body_of(t)) is None
 
 
+def density(mean_x=0.5, frame='world'):
+    """A coverage_msgs/Density's fields as an object (what rclpy and rosbags both give)."""
+    from types import SimpleNamespace as N
+    comp = N(weight=1.0, mean=N(x=mean_x, y=0.5, z=0.0), covariance=[0.04, 0.01, 0.01, 0.04],
+             velocity=N(x=0.0, y=0.05, z=0.0))
+    return N(header=N(stamp=N(sec=3, nanosec=500_000_000), frame_id=frame),
+             normalization='paper', constant=0.0, components=[comp], sequence=0,
+             tag=bytes(16))
+
+
+def test_a_density_moves_the_swarm_only_when_the_operator_signed_it():
+    key = new_key('t', 0, 19)
+    signed = signer(key).density(density())
+    assert Verifier(key, clock=clock()).density(density()) == UNSIGNED
+    verifier = Verifier(key, clock=clock())
+    assert verifier.density(signed) is None
+    assert verifier.density(signed) == REPLAYED
+    for field, value in (('constant', 0.1), ('normalization', 'pdf')):
+        forged = signer(key, NOW + 5).density(density())
+        setattr(forged, field, value)
+        assert Verifier(key, clock=clock()).density(forged) == WRONG_TAG, field
+    moved = signer(key, NOW + 5).density(density())
+    moved.components[0].mean.x = 1.5
+    assert Verifier(key, clock=clock()).density(moved) == WRONG_TAG
+    moved.components[0].mean.x = 0.5
+    moved.components[0].velocity.z = 0.1
+    assert Verifier(key, clock=clock()).density(moved) == WRONG_TAG
+    assert Verifier(key, clock=clock()).density(
+        signer(new_key('other', 0, 19)).density(density())) == WRONG_TAG
+    # A density signed an hour before a reader started (it stays in force, and a reader that
+    # joins late gets it from the topic's history): taken, where a state would be stale.
+    old = signer(key, NOW - 3_600_000_000).density(density())
+    assert Verifier(key, clock=clock()).density(old) is None
+    old_state = decode_agent_state(state(signer(key, NOW - 3_600_000_000)))
+    assert Verifier(key, clock=clock()).state(old_state) == STALE
+    # Not a tag a robot's message could carry: the operator's id and its own kind.
+    assert not auth.TeamKey.in_team(key, auth.OPERATOR_ID)
+    assert Verifier(key, clock=clock()).check(
+        auth.STATE, auth.OPERATOR_ID, signed.sequence, bytes(signed.tag),
+        auth.density_body(signed)) == OUTSIDE_TEAM
+
+
 def test_standard_messages_are_taken_only_with_their_tag_in_either_order():
     key = new_key('t', 0, 19)
     sign = signer(key)

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from coverage_msgs.msg import Density, GaussianComponent
 
+from coverage_agents.messages.auth import Signer, load_key, new_key
 from coverage_agents.nodes.ros_common import DENSITY_QOS
 from coverage_sim.record.analysis import read_bag
 from coverage_sim.world.reference import simulate
@@ -36,12 +37,14 @@ MOVING = ('{type: gaussian_mixture, components: [{mean: [0.6, 1.4], sigma: 0.25,
 
 def bad_density(kind: str) -> Density:
     """A density the agents must refuse: a NaN mean, another frame, no mass in the domain,
-    a covariance that is not positive definite.
+    a covariance that is not positive definite; or a plausible one (a Gaussian in a corner),
+    which only its signature can refuse.
     """
     msg = Density()
     msg.header.frame_id = 'map' if kind == 'frame' else 'world'
     comp = GaussianComponent(weight=1.0, covariance=[0.04, 0.0, 0.0, 0.04])
-    comp.mean.x, comp.mean.y = {'nan': (math.nan, 1.0), 'mass': (4.5, 1.0)}.get(kind, (1, 1))
+    comp.mean.x, comp.mean.y = {'nan': (math.nan, 1.0), 'mass': (4.5, 1.0),
+                                'plausible': (0.2, 1.8)}.get(kind, (1.0, 1.0))
     if kind == 'covariance':
         comp.covariance = [0.04, 0.05, 0.05, 0.04]
     msg.components = [comp]
@@ -62,8 +65,14 @@ def test_a_lockstep_run_with_changing_densities_equals_the_reference(tmp_path):
             pub = graph.node.create_publisher(Density, '/coverage/density', DENSITY_QOS)
             # Two agent containers, the recorder and the visualizer read densities.
             assert graph.wait_for(lambda: graph.matched_readers(pub) >= 4, 60.0)
-            for kind in ('nan', 'frame', 'mass', 'covariance'):
-                pub.publish(bad_density(kind))
+            # Signed with the run's key (a leaked key, or an operator's mistake): refused for
+            # what they say. Plausible but unsigned, or signed with another key: refused for
+            # that, and the swarm goes on as the reference engine has it.
+            team, other = Signer(load_key(out / 'team.key')), Signer(new_key('other', 0, 3))
+            for kind, signer in (('nan', team), ('frame', team), ('mass', team),
+                                 ('covariance', team), ('plausible', Signer(None)),
+                                 ('plausible', other)):
+                pub.publish(signer.density(bad_density(kind)))
                 deadline = time.monotonic() + 10.0
                 while not pub.wait_for_all_acked() and time.monotonic() < deadline:
                     graph.spin(0.05)
@@ -85,10 +94,10 @@ def test_a_lockstep_run_with_changing_densities_equals_the_reference(tmp_path):
             (4, 0, 0), took
     # The refused densities: counted by the analysis and by every agent, with the reason.
     reasons = summary['rejected_reasons']['/coverage/density']
-    assert len(reasons) == 4, reasons
+    assert len(reasons) == 6, reasons
     logs = ''.join(p.read_text() for p in (out / 'logs').glob('agents_*.log'))
     for reason in ('non-finite', "frame 'map' is not the world frame", 'no mass inside',
-                   'not positive definite'):
+                   'not positive definite', 'unsigned', 'wrong tag'):
         assert reason in logs
         assert any(reason in r for r in reasons)
 
@@ -113,7 +122,8 @@ def test_a_density_sent_by_hand_reaches_every_agent_of_a_real_time_run(tmp_path)
                 log.read_text() if log.exists() else ''):
             time.sleep(0.1)
         time.sleep(3.0)      # the swarm covers the Gaussian for a few seconds first
-        sent = coverage(['density', 'publish', str(density), '--scenario', S1], domain, 60)
+        sent = coverage(['density', 'publish', str(density), '--scenario', S1,
+                         '--key', str(out / 'team.key')], domain, 60)
         proc.send_signal(signal.SIGINT)
         output = proc.communicate(timeout=300)[0].decode()
     finally:
@@ -122,6 +132,7 @@ def test_a_density_sent_by_hand_reaches_every_agent_of_a_real_time_run(tmp_path)
             proc.wait()
     assert sent.returncode == 0, sent.stdout + sent.stderr
     assert 'sim time (/clock)' in sent.stdout and 'ros2 topic pub' in sent.stdout
+    assert f'signed with {out / "team.key"}' in sent.stdout
     # 5 agents, the recorder and the visualizer read it. It is sent once the readers the graph
     # shows are matched, and a new participant may not see every one yet (it saw 5 of 7 for
     # a second beside a busy loop and a second test): the others match during the writer's

@@ -77,6 +77,9 @@ TORQUES = b'coverage_msgs/WheelTorques/1\x00'
 TWIST = b'geometry_msgs/TwistStamped/1\x00'
 ODOMETRY = b'nav_msgs/Odometry/1\x00'
 POSE = b'geometry_msgs/PoseStamped/1\x00'
+DENSITY = b'coverage_msgs/Density/1\x00'
+#: The sender id a density is signed for: the operator's, no robot's (outside every team).
+OPERATOR_ID = 0xFFFFFFFF
 
 #: The reasons of a rejection (counted by reason in the analysis of a bag).
 UNSIGNED = 'unsigned'
@@ -113,6 +116,7 @@ _STATUS_C = struct.Struct('<2d')     # step interval, neighbour age
 _DENSITY = struct.Struct('<dI')      # density stamp, density changes
 _U64 = struct.Struct('<Q')           # impersonations
 _STATUS_D = struct.Struct('<QQI')    # rejected unauthenticated, implausible, odometry writers
+_COMPONENT = struct.Struct('<11d')   # weight, mean x y z, covariance (4), velocity x y z
 
 
 class KeyFileError(ValueError):
@@ -328,29 +332,43 @@ class Verifier:
         return self.check(TORQUES, robot_id, m.sequence, m.tag,
                           torques_body(m.sec, m.nanosec, m.frame_id, m.right, m.left))
 
+    def density(self, m: Any) -> str | None:
+        """:meth:`check` of a coverage_msgs/Density (an rclpy message or one deserialized
+        from a bag), signed for OPERATOR_ID. A density stays in force however long ago it was
+        signed (a reader that joins late gets it from the topic's history), so neither the
+        window nor the first-seen rule applies: only the tag and the order (a density not
+        newer than the last one accepted is REPLAYED).
+        """
+        try:
+            sequence, tag, body = int(m.sequence), bytes(m.tag), density_body(m)
+        except (AttributeError, TypeError, ValueError, struct.error):
+            return UNSIGNED
+        return self.check(DENSITY, OPERATOR_ID, sequence, tag, body, fresh=False)
+
     def check(self, kind: bytes, robot_id: int, sequence: int, tag: bytes, body: bytes,
-              now_us: int | None = None) -> str | None:
+              now_us: int | None = None, fresh: bool = True) -> str | None:
         """None when the message (``body``: its canonical bytes, see the module docstring)
         is authentic and newer than the last one accepted of its robot and kind (it is then
         the last accepted); else the reason of its rejection, one of REASONS. REPLAYED is a
         message the team did sign, once. ``now_us``: the receiver's time [us] (default its
         wall clock; the analysis of a bag gives the time it was recorded). STALE is a
         sequence further than SEQUENCE_WINDOW_US from now, or the first one of its robot and
-        kind signed more than FIRST_SEEN_GRACE_US before this receiver started.
+        kind signed more than FIRST_SEEN_GRACE_US before this receiver started (neither when
+        not ``fresh``: a density's, :meth:`density`).
         """
         if sequence == 0 and tag == ZERO_TAG:
             return UNSIGNED
-        if not self.key.in_team(robot_id):
+        if not (self.key.in_team(robot_id) or (kind == DENSITY and robot_id == OPERATOR_ID)):
             return OUTSIDE_TEAM
         if not self.key.verifies(kind, robot_id, sequence, tag, body):
             return WRONG_TAG
         now = self.clock() if now_us is None else now_us
-        if abs(sequence - now) > self.window:
+        if fresh and abs(sequence - now) > self.window:
             return STALE
         slot = (kind, robot_id)
         last = self.last.get(slot)
         if last is None:
-            if sequence < self.oldest_first:
+            if fresh and sequence < self.oldest_first:
                 return STALE
         elif sequence <= last:
             return REPLAYED
@@ -487,6 +505,23 @@ def twist_body_of(m: TwistFields) -> bytes:
     return twist_body(m.sec, m.nanosec, m.frame_id, m.twist)
 
 
+def density_body(m: Any) -> bytes:
+    """The canonical bytes of a coverage_msgs/Density (but sequence and tag), from an rclpy
+    message or one deserialized from a bag: the header, the normalization, the constant and
+    per component its weight, mean (x y z), covariance (4) and velocity (x y z).
+    """
+    stamp = m.header.stamp
+    parts = [_STAMP.pack(int(stamp.sec), int(stamp.nanosec)), _text(str(m.header.frame_id)),
+             _text(str(m.normalization)), struct.pack('<dI', float(m.constant),
+                                                     len(m.components))]
+    for c in m.components:
+        cov = [float(v) for v in c.covariance]
+        parts.append(_COMPONENT.pack(float(c.weight), float(c.mean.x), float(c.mean.y),
+                                     float(c.mean.z), *cov, float(c.velocity.x),
+                                     float(c.velocity.y), float(c.velocity.z)))
+    return b''.join(parts)
+
+
 class Signer:
     """What a sender puts on its messages: its sequence and the tag under ``key``; with no
     key (authentication off) sequence 0 and a zero tag, which every verifying receiver
@@ -548,6 +583,15 @@ class Signer:
         sequence = self.sequencer.next()
         tags = b''.join(self.key.tag(kind, i, sequence, body) for i, body in bodies)
         return encode_tags(stamp, frame_id, sequence, [i for i, _ in bodies], tags)
+
+    def density(self, msg: Any) -> Any:
+        """``msg`` (a coverage_msgs/Density, filled but for sequence and tag) signed for
+        OPERATOR_ID, in place (sequence 0 and a zero tag without a key); returned.
+        """
+        sequence, tag = self._sign(DENSITY, OPERATOR_ID, lambda: density_body(msg))
+        msg.sequence = sequence
+        msg.tag = list(tag)
+        return msg
 
     def status(self, stamp: float, **fields: Any) -> bytes:
         """A signed coverage_msgs/CoverageStatus: ``fields`` are the keyword arguments of

@@ -81,7 +81,7 @@ class AgentContainer(Node):
         if any(a.key is not None for a in self.agents):
             self.create_subscription(Tags, ODOMETRY_TAGS_TOPIC, self.on_odometry_tags, RELIABLE,
                                      raw=True)
-        self.density_intake = DensityIntake(self, self.agents)
+        self.density_intake = DensityIntake(self, self.agents, self.verifier)
         self.get_logger().info(f'hosting robots {list(ids)}' +
                                ('' if self.shared else ' (each checks every state itself)'))
 

@@ -176,7 +176,7 @@ class AgentSetup:
             self.intake.message_type, self.intake.topic, self.on_odom, self.measurement_qos,
             raw=True)
         if subscribe_states:   # (a container has one intake for its agents)
-            self.density_intake = DensityIntake(self, [self])
+            self.density_intake = DensityIntake(self, [self], self.verifier)
             self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state_data,
                                      self.states_qos, raw=True)
             # With authentication the odometry's tags are the clock (as many receptions).

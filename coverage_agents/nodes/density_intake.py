@@ -2,7 +2,10 @@
 it to each agent's core (:class:`~coverage_agents.core.density_schedule.DensitySchedule`),
 which applies it at the first tick whose time is >= its stamp.
 
-A density no robot can use (:func:`~coverage_agents.messages.density_msg.update_from_message`
+With authentication a density is first checked for the operator's signature
+(:meth:`~coverage_agents.messages.auth.Verifier.density`): an unsigned or wrongly signed
+one, or a replay, is rejected as any density no robot can use. A density no robot can use
+(:func:`~coverage_agents.messages.density_msg.update_from_message`
 and :func:`~coverage_agents.core.density_schedule.density_problem`: non-finite numbers, a
 covariance that is not positive definite, no mass inside the domain, another frame, a stamp
 more than ``density_horizon`` ahead of the agent's clock) is rejected with the reason,
@@ -22,6 +25,7 @@ from coverage_msgs.msg import Density, GaussianComponent
 from rclpy.node import Node
 
 from coverage_agents.core.density_schedule import DensityUpdate, density_problem
+from coverage_agents.messages.auth import Verifier
 from coverage_agents.messages.density_msg import fill_message, update_from_message
 from coverage_agents.nodes.ros_common import DENSITY_READER, DENSITY_TOPIC
 
@@ -41,10 +45,13 @@ def agent_clock(agent: Any) -> float:
 
 
 class DensityIntake:
-    """/coverage/density for ``agents`` (CoverageAgent nodes), read by ``node``."""
+    """/coverage/density for ``agents`` (CoverageAgent nodes), read by ``node``; with
+    ``verifier`` (authentication) only densities the team signed.
+    """
 
-    def __init__(self, node: Node, agents: Sequence[Any]) -> None:
+    def __init__(self, node: Node, agents: Sequence[Any], verifier: Verifier | None) -> None:
         self.agents = list(agents)
+        self.verifier = verifier
         self.log = node.get_logger()
         self.accepted = 0
         self.subscription = node.create_subscription(Density, DENSITY_TOPIC, self.on_density,
@@ -54,6 +61,9 @@ class DensityIntake:
         """A density: built and checked once, then checked against each agent's frame,
         domain, clock and bounds; every agent that may use it schedules it.
         """
+        forged = self.verifier.density(msg) if self.verifier is not None else None
+        if forged is not None:
+            return self._reject(f'density: {forged}')
         try:
             update = update_from_message(msg)
         except ValueError as exc:

@@ -368,12 +368,14 @@ class _BagSamples:
 def read_densities(path: Path, scenario: Scenario, check: SampleCheck
                    ) -> tuple[list[ReceivedDensity], dict[int, list[tuple[float, int, int]]]]:
     """The densities a bag recorded on /coverage/density, each with the sim time of the
-    newest /clock recorded before it (its arrival), checked as the agents check them (those
-    they reject are left out and counted in ``check``); and, when there is any, what every
+    newest /clock recorded before it (its arrival), checked as the agents check them (with
+    the team's key, its signature first; those they reject are left out and counted in
+    ``check``); and, when there is any, what every
     robot's CoverageStatus said of the density it used (see RunData.density_reports).
     """
     store = coverage_typestore()
     config = scenario.agent(0)
+    verifier = Verifier(check.key) if check.key is not None else None
     received: list[ReceivedDensity] = []
     clock = -math.inf
     messages, _, _ = timed_bag_messages(path, {DENSITY_TOPIC, '/clock'})
@@ -385,6 +387,10 @@ def read_densities(path: Path, scenario: Scenario, check: SampleCheck
             continue
         if topic == '/clock':
             clock = from_stamp(msg.clock)
+            continue
+        forged = verifier.density(msg) if verifier is not None else None
+        if forged is not None:
+            check.reject(topic, forged)
             continue
         try:
             update = update_from_message(msg)

@@ -62,6 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='wall seconds the writer stays after the acknowledgements, for '
                              'readers that match late (they get the density: it is '
                              'transient local; default 5)')
+    parser.add_argument('--key', metavar='FILE',
+                        help="the team's key file (a run's team.key): the density is signed, "
+                             'as a swarm with authentication requires; without it, it is sent '
+                             'unsigned (taken only by a swarm with authentication off)')
     parser.add_argument('--dry-run', action='store_true',
                         help='check and print, send nothing')
 
@@ -105,7 +109,9 @@ def build_update(block: dict[str, Any], stamp: float, frame: str) -> DensityUpda
 
 
 def ros2_command(update: DensityUpdate) -> str:
-    """The ``ros2 topic pub`` command that sends ``update`` (its stamp left 0: at once)."""
+    """The ``ros2 topic pub`` command that sends ``update`` (its stamp left 0: at once),
+    unsigned: only a swarm with authentication off takes it.
+    """
     fields = update_config(update)
     comps = ', '.join(
         f'{{weight: {c["weight"]!r}, mean: {{x: {c["mean"][0]!r}, y: {c["mean"][1]!r}}}, '
@@ -156,6 +162,7 @@ def _readers_matched(node: Any, pub: Any, clock: list[float], args: argparse.Nam
 
 def publish(args: argparse.Namespace) -> int:
     """``coverage density publish``; returns the exit code."""
+    from coverage_agents.messages.auth import KeyFileError, Signer, load_key
     try:
         block = density_block(args.file, args.set)
         build_update(block, 0.0, args.frame)   # the numbers, before anything starts
@@ -163,9 +170,15 @@ def publish(args: argparse.Namespace) -> int:
     except (ScenarioError, ValueError) as exc:
         print(f'coverage density: invalid density: {exc}', file=sys.stderr)
         return 2
+    try:
+        signer = Signer(load_key(args.key) if args.key else None)
+    except KeyFileError as exc:
+        print(f'coverage density: {exc}', file=sys.stderr)
+        return 2
     if args.dry_run:
         update = build_update(block, args.at if args.at is not None else 0.0, args.frame)
         print(yaml.safe_dump(update_config(update), sort_keys=False), end='')
+        print('# by hand, unsigned (a swarm with authentication off only):')
         print(ros2_command(update))
         return 0
     import rclpy
@@ -197,7 +210,7 @@ def publish(args: argparse.Namespace) -> int:
                 print(f'coverage density: the agents would reject it: {problem}',
                       file=sys.stderr)
                 return 2
-        pub.publish(density_message(update))
+        pub.publish(signer.density(density_message(update)))
         readers = pub.get_subscription_count()   # (a reader may leave while this one lingers)
         acked = pub.wait_for_all_acked(Duration(nanoseconds=int(
             max(0.1, deadline - time.monotonic()) * 1e9)))
@@ -207,8 +220,11 @@ def publish(args: argparse.Namespace) -> int:
         acked = pub.wait_for_all_acked(Duration(seconds=2)) and acked   # late ones too
         source = 'sim time (/clock)' if clock else 'system time'
         print(f'coverage density: sent to {readers} reader(s), stamp '
-              f'{stamp:.3f} s ({source} {now:.3f} s)'
+              f'{stamp:.3f} s ({source} {now:.3f} s), '
+              + (f'signed with {args.key}' if args.key else
+                 'unsigned (no --key: a swarm with authentication rejects it)')
               + ('' if acked else '; not every reader acknowledged it in time'))
+        print('# by hand, unsigned (a swarm with authentication off only):')
         print(ros2_command(update))
         return 0 if acked else 1
     finally:

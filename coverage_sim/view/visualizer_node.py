@@ -153,9 +153,13 @@ class Visualizer(Node):
 
     def on_density(self, msg: Density) -> None:
         """A density: drawn from the first tick at or after its stamp, if an agent would
-        take it (else counted and logged as the states that are not drawn).
+        take it (its signature first, with authentication; else counted and logged as the
+        states that are not drawn).
         """
         cfg = self.config
+        forged = self.verifier.density(msg) if self.verifier is not None else None
+        if forged is not None:
+            return self._count(self.view.reject(f'density: {forged}'))
         try:
             update = update_from_message(msg)
         except ValueError as exc:

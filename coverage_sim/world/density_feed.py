@@ -18,6 +18,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 
 from coverage_agents.core.density_schedule import DensityUpdate
+from coverage_agents.messages.auth import Signer
 from coverage_agents.nodes.density_intake import density_message
 from coverage_agents.nodes.ros_common import DENSITY_QOS, DENSITY_TOPIC
 
@@ -26,13 +27,16 @@ LEAD = 1.0
 
 
 class DensityFeed:
-    """Publishes ``program`` from ``node`` (nothing, and no endpoint, for an empty one);
-    ``wait`` [s wall]: in lockstep, how long to wait for the readers' acknowledgements.
+    """Publishes ``program`` from ``node`` (nothing, and no endpoint, for an empty one),
+    each density signed by ``signer`` (the operator's signature: the simulator runs the
+    scenario's program); ``wait`` [s wall]: in lockstep, how long to wait for the readers'
+    acknowledgements.
     """
 
     def __init__(self, node: Node, program: Sequence[DensityUpdate], lockstep: bool,
-                 wait: float) -> None:
+                 wait: float, signer: Signer) -> None:
         self.node = node
+        self.signer = signer
         self.program = list(program)
         self.lockstep = lockstep
         self.wait = wait
@@ -57,7 +61,7 @@ class DensityFeed:
         if not self.lockstep and self.next > 0 and \
                 not self.pub.wait_for_all_acked(Duration(nanoseconds=0)):
             return   # real time: the one before is still on its way
-        self.pub.publish(density_message(update))
+        self.pub.publish(self.signer.density(density_message(update)))
         self.next += 1
         log = self.node.get_logger()
         log.info(f't = {t:.2f} s: density of stamp {update.stamp:.3f} s published')

@@ -227,7 +227,8 @@ class SimSetup:
             for i in range(n)]
         self.status_pub = self.create_publisher(SimStatus, SIM_STATUS_TOPIC, STREAM_LATCHED)
         self.density_feed = DensityFeed(self, program_of(p['density_program']),
-                                        self.mode == 'lockstep', self.barrier_timeout)
+                                        self.mode == 'lockstep', self.barrier_timeout,
+                                        self.signer)
         self.odometry_tags_pub = None
         if self.key is not None:
             self.odometry_tags_pub = self.create_publisher(Tags, ODOMETRY_TAGS_TOPIC, RELIABLE)
