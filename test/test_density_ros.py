@@ -146,5 +146,28 @@ def test_a_density_sent_by_hand_reaches_every_agent_of_a_real_time_run(tmp_path)
     assert 1.0 < switch['t_s'] < summary['sim_time_s'] - 1.0 and len(switch['means']) == 2
     took = summary['density_adoption'][0]
     assert took['agents'] == took['of'] == 5, took
+    assert '/coverage/density' not in summary.get('rejected_reasons', {}), summary
     data = read_bag(out / 'bag')
     assert data.densities is not None and len(data.densities) == 1
+
+
+def test_a_density_is_not_sent_with_the_system_time_where_a_clock_is_silent(tmp_path):
+    # A density stamped with the system time where the swarm runs on /clock is 60 s ahead of
+    # every agent's clock, and refused. Where the graph shows a publisher of /clock, the
+    # sender waits for its sample (a loaded machine took more than the second it once
+    # waited) and, without one, sends nothing.
+    from rosgraph_msgs.msg import Clock
+    domain = private_domain()
+    density = tmp_path / 'bimodal.yaml'
+    density.write_text(BIMODAL + '\n')
+    with GraphNode(domain, 'silent_clock') as graph:
+        graph.node.create_publisher(Clock, '/clock', 1)
+        graph.node.create_subscription(Density, '/coverage/density', lambda m: None,
+                                       DENSITY_QOS)
+        started = time.monotonic()
+        sent = coverage(['density', 'publish', str(density), '--timeout', '4',
+                         '--keep-alive', '0'], domain, 60)
+        took = time.monotonic() - started
+    assert sent.returncode == 1, sent.stdout + sent.stderr
+    assert '/clock has a publisher but no sample of it came within 4.0 s' in sent.stderr
+    assert 'sent to' not in sent.stdout and took >= 4.0

@@ -32,7 +32,9 @@ from coverage_agents.core.density_schedule import (
 )
 from coverage_sim.world.scenario import ScenarioError, apply_override, load_scenario
 
-#: Wall seconds to listen for /clock before the system time is taken as the clock.
+#: Wall seconds to listen for /clock before the system time is taken as the clock, when the
+#: graph shows no publisher of it (a real robot); with one, the clock is waited for until the
+#: timeout (a loaded machine may take seconds to deliver the first sample).
 CLOCK_WAIT = 1.0
 #: Wall seconds every reader must stay matched before the density is sent.
 SETTLE = 1.0
@@ -131,12 +133,13 @@ def _readers_matched(node: Any, pub: Any, clock: list[float], args: argparse.Nam
                      deadline: float) -> bool:
     """Spin ``node`` until every reader of the density topic has been matched for SETTLE
     seconds (discovery may still be finding others; a reader matched later would get the
-    density only while this writer lives) and the clock is heard if there is one, or until
-    ``deadline``; False (said on stderr) when the readers were not all matched.
+    density only while this writer lives) and the clock is heard if the graph shows a
+    publisher of it, or until ``deadline``; False (said on stderr) when the readers were not
+    all matched, or a clock that is there was not heard.
     """
     import rclpy
 
-    from coverage_agents.nodes.ros_common import DENSITY_TOPIC
+    from coverage_agents.nodes.ros_common import CLOCK_TOPIC, DENSITY_TOPIC
 
     def wanted() -> int:
         # Readers the graph shows (other nodes': this node has none of the topic).
@@ -149,9 +152,16 @@ def _readers_matched(node: Any, pub: Any, clock: list[float], args: argparse.Nam
             since = math.inf
         elif since == math.inf:
             since = now_wall
-        if now_wall - since >= SETTLE and (clock or now_wall >= listen):
+        clock_known = bool(clock) or (now_wall >= listen and
+                                      node.count_publishers(CLOCK_TOPIC) == 0)
+        if now_wall - since >= SETTLE and clock_known:
             break
         rclpy.spin_once(node, timeout_sec=0.05)
+    if not clock and node.count_publishers(CLOCK_TOPIC) > 0:
+        print(f'coverage density: {CLOCK_TOPIC} has a publisher but no sample of it came '
+              f'within {args.timeout} s: the density would be stamped with the system time, '
+              f"not the swarm's; not sent", file=sys.stderr)
+        return False
     if pub.get_subscription_count() < wanted():
         print(f'coverage density: {pub.get_subscription_count()} of {wanted()} readers of '
               f'{DENSITY_TOPIC} matched within {args.timeout} s (is the swarm running, '
@@ -200,6 +210,7 @@ def publish(args: argparse.Namespace) -> int:
         if not _readers_matched(node, pub, clock, args, deadline):
             return 1
         now = clock[-1] if clock else time.time()
+        source = 'sim time (/clock)' if clock else 'system time'
         stamp = args.at if args.at is not None else now + args.later
         update = build_update(block, stamp, args.frame)
         if scenario is not None:
@@ -218,7 +229,6 @@ def publish(args: argparse.Namespace) -> int:
         while time.monotonic() < linger:
             rclpy.spin_once(node, timeout_sec=0.05)
         acked = pub.wait_for_all_acked(Duration(seconds=2)) and acked   # late ones too
-        source = 'sim time (/clock)' if clock else 'system time'
         print(f'coverage density: sent to {readers} reader(s), stamp '
               f'{stamp:.3f} s ({source} {now:.3f} s), '
               + (f'signed with {args.key}' if args.key else
