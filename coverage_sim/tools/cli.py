@@ -200,7 +200,9 @@ def _params(args: argparse.Namespace) -> int:
                   f'(key_file), never the key itself.',
                   '# On several machines copy it to the same path on each, over a channel you '
                   f"trust, keeping its mode: scp -p {paths['key']} HOST:{paths['key']}",
-                  '# (docs/security.md). Keep it out of bags, logs and version control.']
+                  '# (docs/security.md). Keep it out of bags, logs and version control.',
+                  f"# A density for this swarm is signed with it: coverage density publish "
+                  f"FILE.yaml --key {paths['key']}"]
     else:
         lines.append('# authentication is off (authentication: off): any process on the '
                      'domain can steer the swarm (docs/security.md)')
