@@ -80,6 +80,9 @@ POSE = b'geometry_msgs/PoseStamped/1\x00'
 DENSITY = b'coverage_msgs/Density/1\x00'
 #: The sender id a density is signed for: the operator's, no robot's (outside every team).
 OPERATOR_ID = 0xFFFFFFFF
+#: The kinds the operator signs (for OPERATOR_ID): each stays in force however long ago it
+#: was signed, so neither the sequence window nor the first-seen rule applies to them.
+OPERATOR_KINDS = frozenset({DENSITY})
 
 #: The reasons of a rejection (counted by reason in the analysis of a bag).
 UNSIGNED = 'unsigned'
@@ -343,32 +346,34 @@ class Verifier:
             sequence, tag, body = int(m.sequence), bytes(m.tag), density_body(m)
         except (AttributeError, TypeError, ValueError, struct.error):
             return UNSIGNED
-        return self.check(DENSITY, OPERATOR_ID, sequence, tag, body, fresh=False)
+        return self.check(DENSITY, OPERATOR_ID, sequence, tag, body)
 
     def check(self, kind: bytes, robot_id: int, sequence: int, tag: bytes, body: bytes,
-              now_us: int | None = None, fresh: bool = True) -> str | None:
+              now_us: int | None = None) -> str | None:
         """None when the message (``body``: its canonical bytes, see the module docstring)
         is authentic and newer than the last one accepted of its robot and kind (it is then
         the last accepted); else the reason of its rejection, one of REASONS. REPLAYED is a
         message the team did sign, once. ``now_us``: the receiver's time [us] (default its
         wall clock; the analysis of a bag gives the time it was recorded). STALE is a
         sequence further than SEQUENCE_WINDOW_US from now, or the first one of its robot and
-        kind signed more than FIRST_SEEN_GRACE_US before this receiver started (neither when
-        not ``fresh``: a density's, :meth:`density`).
+        kind signed more than FIRST_SEEN_GRACE_US before this receiver started (neither for
+        OPERATOR_KINDS, which only OPERATOR_ID signs and no robot of the team may).
         """
         if sequence == 0 and tag == ZERO_TAG:
             return UNSIGNED
-        if not (self.key.in_team(robot_id) or (kind == DENSITY and robot_id == OPERATOR_ID)):
+        operator = kind in OPERATOR_KINDS
+        sender_known = robot_id == OPERATOR_ID if operator else self.key.in_team(robot_id)
+        if not sender_known:
             return OUTSIDE_TEAM
         if not self.key.verifies(kind, robot_id, sequence, tag, body):
             return WRONG_TAG
         now = self.clock() if now_us is None else now_us
-        if fresh and abs(sequence - now) > self.window:
+        if not operator and abs(sequence - now) > self.window:
             return STALE
         slot = (kind, robot_id)
         last = self.last.get(slot)
         if last is None:
-            if fresh and sequence < self.oldest_first:
+            if not operator and sequence < self.oldest_first:
                 return STALE
         elif sequence <= last:
             return REPLAYED

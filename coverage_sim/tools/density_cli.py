@@ -112,7 +112,8 @@ def build_update(block: dict[str, Any], stamp: float, frame: str) -> DensityUpda
 
 def ros2_command(update: DensityUpdate) -> str:
     """The ``ros2 topic pub`` command that sends ``update`` (its stamp left 0: at once),
-    unsigned: only a swarm with authentication off takes it.
+    unsigned: only a swarm with authentication off takes it (a comment line above it says
+    so).
     """
     fields = update_config(update)
     comps = ', '.join(
@@ -124,7 +125,8 @@ def ros2_command(update: DensityUpdate) -> str:
     body = (f'{{header: {{frame_id: {fields["frame_id"]}}}, normalization: '
             f'{fields["normalization"]}, constant: {fields["constant"]!r}, '
             f'components: [{comps}]}}')
-    return ('ros2 topic pub --once -w 1 --keep-alive 3.0 --qos-reliability reliable '
+    return ('# by hand, unsigned (a swarm with authentication off only):\n'
+            'ros2 topic pub --once -w 1 --keep-alive 3.0 --qos-reliability reliable '
             '--qos-durability transient_local --qos-depth 1 /coverage/density '
             f"coverage_msgs/msg/Density '{body}'")
 
@@ -188,7 +190,6 @@ def publish(args: argparse.Namespace) -> int:
     if args.dry_run:
         update = build_update(block, args.at if args.at is not None else 0.0, args.frame)
         print(yaml.safe_dump(update_config(update), sort_keys=False), end='')
-        print('# by hand, unsigned (a swarm with authentication off only):')
         print(ros2_command(update))
         return 0
     import rclpy
@@ -234,7 +235,6 @@ def publish(args: argparse.Namespace) -> int:
               + (f'signed with {args.key}' if args.key else
                  'unsigned (no --key: a swarm with authentication rejects it)')
               + ('' if acked else '; not every reader acknowledged it in time'))
-        print('# by hand, unsigned (a swarm with authentication off only):')
         print(ros2_command(update))
         return 0 if acked else 1
     finally:
