@@ -206,7 +206,14 @@ def test_a_second_run_started_on_the_domain_of_a_running_one_never_starts_and_ch
     ref = simulate(load_scenario(first / 'scenario.yaml'), ticks=len(data.t) - 1)
     assert np.abs(data.states - ref.states).max() < 1e-9
     summary = json.loads((first / 'summary.json').read_text())
-    assert summary['contested'] == [] and summary['dropped_robots'] == []
+    assert summary['dropped_robots'] == []
+    # The second run's agents are second writers of the first run's command topics while they
+    # live: reported (its writer check runs every second, so which ones it saw varies), and
+    # nothing of theirs was applied (the states above are the reference's).
+    first_log = (first / 'logs' / 'simulator.log').read_text()
+    assert set(summary['contested']) <= {0, 1, 2}, summary['contested']
+    for i in summary['contested']:
+        assert f'robot {i}: 2 writers of /robot_{i}/wheel_torques' in first_log
 
 
 def test_a_run_on_a_busy_machine_closes_its_bag_with_every_message(tmp_path):
