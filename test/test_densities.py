@@ -279,6 +279,90 @@ def test_the_feedforward_tracks_a_moving_density_closer():
     assert gaps[1] < 0.5 * gaps[0], gaps
 
 
+# -- the feed-forward of the centroid's measured motion -----------------------------------------
+
+def _centroid_core(velocity, feedforward=True):
+    """A core of one robot under a Gaussian moving at ``velocity``."""
+    params = density_params_from_config({'type': 'gaussian_mixture', 'components': [
+        {'mean': [1.0, 1.0], 'sigma': 0.25}]})
+    core = AgentCore(agent_config({**params, 'robot_id': 0, 'radius': 0.08,
+                                   'centroid_feedforward': feedforward}))
+    core.densities.add(density_update(0.0, 'world', 'paper', 0.0,
+                                      [(1.0, 1.0, 1.0, 0.0625, 0.0, 0.0, 0.0625, *velocity)]))
+    return core
+
+
+def _steps(core, states, times):
+    return [dataclasses.replace(core.step(own, others, t, 0.05), compute_time=0.0)
+            for (own, others), t in zip(states, times, strict=True)]
+
+
+def test_the_centroid_feedforward_adds_the_centroids_motion_over_the_coming_period():
+    u = (0.04, 0.03)
+    # Alone, the robot's cell is the domain wherever it is: its centroid moves with the
+    # density only (less than u: the domain cuts the Gaussian).
+    c0, c1 = (_centroid_core(u, False).step(
+        RobotState(0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.08, t), [], t, 0.05).target for t in (0.0, 0.05))
+    heading = math.atan2(c1[1] - c0[1], c1[0] - c0[0])
+    at = RobotState(0, c0[0], c0[1], heading, 0.0, 0.0, 0.08, 0.0)
+    (on,), (off,) = (_steps(_centroid_core(u, ff), [(at, [])], (0.0,)) for ff in (True, False))
+    assert abs(off.command.v) < 1e-9     # at its centroid the paper's law stands
+    rate = math.hypot(c1[0] - c0[0], c1[1] - c0[1]) / 0.05
+    assert 0.5 * math.hypot(*u) < rate < math.hypot(*u)
+    assert on.command.v == pytest.approx(rate, rel=1e-9)    # k_v |dC/dt| / k_v
+    assert on.target == off.target      # the centroid is still what is reported
+
+
+def test_the_centroid_feedforward_takes_the_neighbours_motion_and_stands_down_near_c():
+    still = (0.0, 0.0)
+    neighbour = RobotState(1, 1.3, 1.0, math.pi, 0.5, 0.0, 0.08, 0.0)   # coming at 0.5 m/s
+    c = (1.0, 1.0)
+    for _ in range(60):      # Lloyd's iteration: where the robot is its cell's centroid
+        c = _centroid_core(still, False).step(RobotState(0, *c, 0.0, 0.0, 0.0, 0.08, 0.0),
+                                              [neighbour], 0.0, 0.05).target
+    for offset, differs in ((0.03, True), (0.005, False)):
+        own = RobotState(0, c[0] - offset, c[1], 0.0, 0.0, 0.0, 0.08, 0.0)
+        (on,), (off,) = (_steps(_centroid_core(still, ff), [(own, [neighbour])], (0.0,))
+                         for ff in (True, False))
+        # 3 cm from its centroid the neighbour's approach pushes the goal back (the cell
+        # shrinks toward the robot); within FEEDFORWARD_MIN_ERROR (1 cm) the paper's law.
+        assert (on.command.v != off.command.v) is differs, offset
+        if differs:
+            assert on.command.v < off.command.v
+    # Nobody moving under a still density: the same step as the paper's law, bit for bit.
+    own = RobotState(0, c[0] - 0.03, c[1], 0.0, 0.0, 0.0, 0.08, 0.0)
+    resting = dataclasses.replace(neighbour, v=0.0)
+    (on,), (off,) = (_steps(_centroid_core(still, ff), [(own, [resting])], (0.0,))
+                     for ff in (True, False))
+    assert on == off
+
+
+def test_one_feedforward_at_a_time():
+    with pytest.raises(ValueError, match='choose one'):
+        agent_config({'robot_id': 0, 'density_feedforward': True,
+                      'centroid_feedforward': True})
+    with pytest.raises(ValueError, match='centroid_feedforward must be true or false'):
+        agent_config({'robot_id': 0, 'centroid_feedforward': 'yes'})
+
+
+def test_the_switch_scenario_reconverges_within_4_s_with_the_centroid_feedforward():
+    # config/scenarios/s1_switch.yaml, 20 robots: back below 1e-4 against the new density
+    # within 4 s of the switch at 10 s with the centroid feed-forward, sooner than the paper's
+    # law (4.05-4.30 s over seeds 1-6), at the same peak speed (v_max).
+    times = {}
+    for on in ('true', 'false'):
+        sc = load_scenario(ROOT / 'config' / 'scenarios' / 's1_switch.yaml',
+                           ['duration=14.5', 'controller.v_max=1.6',
+                            f'controller.centroid_feedforward={on}'])
+        res = simulate(sc, metrics_every=1)
+        after = res.t >= 10.0 - 1e-9
+        below = np.nonzero(res.mse[after] < 1e-4)[0]
+        times[on] = res.t[after][below[0]] - 10.0 if len(below) else math.inf
+        assert np.abs(res.states[:, :, 3]).max() <= 1.6 + 1e-9
+    assert times['true'] < 4.0 < times['false'], times
+    assert times['true'] < 0.6 * times['false'], times
+
+
 # -- the reference engine and the analysis --------------------------------------------------------
 
 def test_the_reference_switches_every_agent_at_the_stamps_tick():

@@ -102,6 +102,31 @@ def test_a_lockstep_run_with_changing_densities_equals_the_reference(tmp_path):
         assert any(reason in r for r in reasons)
 
 
+def test_a_lockstep_run_with_the_centroid_feedforward_equals_the_reference(tmp_path):
+    # One agent process per robot, each with the feed-forward of its centroid's motion (from
+    # its own and its neighbours' states of the step): the same as the reference engine's
+    # cores, tick for tick, before and after a switch.
+    out = tmp_path / 'run'
+    cmd = [str(executable('coverage')), 'run', str(ROOT / 'config' / 'scenarios' /
+                                                     's1_switch.yaml'),
+           '--out', str(out), '--no-progress', '--seed', '3', '--set', 'robots.count=4',
+           '--duration', '2', '--set', f'density_schedule=[{{t: 1.0, density: {BIMODAL}}}]',
+           '--set', 'controller.centroid_feedforward=true', '--set', 'controller.v_max=1.6']
+    proc = subprocess.run(cmd, env=ros_env(private_domain()), stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stdout.decode()
+    scenario = load_scenario(out / 'scenario.yaml')
+    assert scenario.agent_parameters['centroid_feedforward'] is True
+    data = read_bag(out / 'bag')
+    ref = simulate(scenario, ticks=len(data.t) - 1)
+    assert len(data.t) == 41
+    assert np.abs(data.states - ref.states).max() < 1e-9
+    plain = simulate(load_scenario(out / 'scenario.yaml',
+                                   ['controller.centroid_feedforward=false']),
+                     ticks=len(data.t) - 1)
+    assert np.abs(data.states - plain.states).max() > 1e-3     # the option did something
+
+
 def test_a_density_sent_by_hand_reaches_every_agent_of_a_real_time_run(tmp_path):
     # The run ends when the test says so, not at a set time: `coverage density publish` takes
     # seconds to start, match the readers and hear the clock, and more on a loaded machine

@@ -10,7 +10,8 @@ measurements -> cell -> goal -> law -> safety filter -> command
 * cell: its Voronoi cell and the cell's integrals (:mod:`coverage_agents.core.integration`)
   under the density in force at the step (:attr:`AgentCore.densities`);
 * goal: the centroid, or the nearest domain point for an empty cell; with
-  ``density_feedforward`` and a moving density, ahead by the density's motion;
+  ``density_feedforward`` and a moving density, ahead by the density's motion; with
+  ``centroid_feedforward``, ahead by the whole motion of the centroid;
 * law: the kinematic law (18)-(19) with what the avoidance mode steers by
   (:meth:`~coverage_agents.core.avoidance.Avoidance.steer`), the goal tolerance and limits;
 * safety filter: the avoidance mode's filter of the forward speed
@@ -52,6 +53,10 @@ from coverage_agents.core.validation import StateBounds, state_problem
 #: A step longer than this many control periods after the previous one does not
 #: difference the commands across the gap (the finite-difference memory is reset).
 MAX_GAP_PERIODS = 3.0
+#: [m] centroid_feedforward: under a still density, a robot this close to its centroid gets
+#: no feed-forward: the paper's law finishes the approach and the robot settles as under it
+#: (with no second cell to integrate per step).
+FEEDFORWARD_MIN_ERROR = 0.01
 #: The ramp of the velocity reference starts afresh (as on a first step) when the measured
 #: (v [m/s], w [rad/s]) is further than this from where the previous ramp ended: the robot
 #: did not follow it (its driver stopped it, a late command was held for two ticks, a
@@ -124,6 +129,13 @@ def _standing_force(velocity: float, sigma: float, sigmas: float, dt: float, ine
     if not _within_noise(velocity, sigma, sigmas):
         return -inertia * velocity / dt + friction * velocity
     return -velocity * max(0.0, inertia / damping - friction)
+
+
+def _moved(state: RobotState, seconds: float) -> RobotState:
+    """``state`` moved on from where it is for ``seconds`` along its arc (its v and w)."""
+    if state.v == 0.0 and state.w == 0.0:
+        return state
+    return replace(state, stamp=0.0).predicted(seconds)
 
 
 class AgentCore:
@@ -315,7 +327,8 @@ class AgentCore:
         """
         start = time.perf_counter() - spent
         target = self._target(own, moments)
-        goal = self._feedforward(cell, moments, target)
+        goal = self._centroid_feedforward(own, neighbours, moments, target) \
+            if self.config.centroid_feedforward else self._feedforward(cell, moments, target)
         dt = self._interval(dt)
         position = (own.x, own.y)
         others = [(s.x, s.y) for s in neighbours]
@@ -380,12 +393,55 @@ class AgentCore:
                 cfg.grid_resolution).mass / moments.mass
             rate_x += share * vx
             rate_y += share * vy
+        return self._ahead(target, rate_x, rate_y)
+
+    def _ahead(self, target: Point, rate_x: float, rate_y: float) -> Point:
+        """The goal C + u / k_v of a feed-forward of the centroid's velocity u [m/s] (at most
+        the accepted speed), kept in the domain.
+        """
+        cfg = self.config
         speed = math.hypot(rate_x, rate_y)
         if speed > cfg.bounds.max_speed:
             rate_x, rate_y = (rate_x * cfg.bounds.max_speed / speed,
                               rate_y * cfg.bounds.max_speed / speed)
         goal = (target[0] + rate_x / cfg.k_v, target[1] + rate_y / cfg.k_v)
         return goal if cfg.domain.contains(goal) else cfg.domain.project(goal)
+
+    def _centroid_feedforward(self, own: RobotState, neighbours: Sequence[RobotState],
+                              moments: CellMoments, target: Point) -> Point:
+        """The goal stage's feed-forward of the centroid's motion (``centroid_feedforward``):
+        the goal C + u / k_v with u = dC/dt, whatever moves the centroid: the density, the
+        neighbours, the robot itself. This is the total derivative in Lee, Diaz-Mercado and
+        Egerstedt's law dp/dt = k (C - p) + dC/dt, under which the error C - p decays at the
+        rate k of the law instead of k (1 - dC/dp). u is (C' - C) / T over one period T, C'
+        the centroid of the cell the robot would have if it and every neighbour moved on for
+        T along its arc (its v and w) under the density T later: the states of this step
+        only, so it needs no memory and a state that arrives late or a broadcast that moves a
+        neighbour's prediction does not make it jump. C itself (no second cell to integrate)
+        under a still density within FEEDFORWARD_MIN_ERROR of C (the paper's law finishes the
+        approach, and a team that has converged settles as under it), and when the cell or
+        the moved cell is empty.
+        """
+        cfg = self.config
+        if moments.mass <= 0.0:
+            return target
+        period = cfg.period
+        if not self._update.moving and \
+                math.hypot(target[0] - own.x, target[1] - own.y) < FEEDFORWARD_MIN_ERROR:
+            return target
+        used = [s for s in neighbours if not s.obstacle]
+        ahead = self._update.at(self._time + period)
+        generators = [_moved(s, period) for s in used]
+        moved = _moved(own, period)
+        cell = voronoi_cell((moved.x, moved.y), [(g.x, g.y) for g in generators], cfg.domain,
+                            robot_id=own.robot_id, neighbour_ids=[g.robot_id for g in generators],
+                            known_range=cfg.comm_range)
+        later = cell_moments(cell.polygon, cell.generator, ahead, cfg.integration_method,
+                             cfg.grid_resolution)
+        if later.centroid is None or later.mass <= 0.0:
+            return target
+        return self._ahead(target, (later.centroid[0] - target[0]) / period,
+                           (later.centroid[1] - target[1]) / period)
 
     def _interval(self, dt: float | None) -> float:
         """The interval [s] the finite differences span: the measured ``dt`` (None: the

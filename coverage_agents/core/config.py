@@ -42,6 +42,12 @@ AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
     'density_feedforward': (False, 'Track a moving density: steer to C + (dC/dt) / k_v, dC/dt '
                                    'the rate of the centroid of the cell under the moving '
                                    "density (Lee et al., T-RO 2015); off: the paper's law."),
+    'centroid_feedforward': (False, 'Steer to C + (dC/dt) / k_v, dC/dt the whole motion of '
+                                    "the cell's centroid (the robot's, the neighbours' and the "
+                                    "density's: the cell one period ahead along their arcs; "
+                                    'Lee et al., T-RO 2015): faster convergence, after a '
+                                    'density switch too; not with density_feedforward; off: '
+                                    "the paper's law."),
     'density_horizon': (60.0, 'A density on /coverage/density stamped more than this [s] '
                               'ahead of the clock is rejected (far in the future), > 0.'),
     'avoidance': ('none', "Collision avoidance: none, potential (the paper's (26)-(32), with "
@@ -128,9 +134,9 @@ READ_ONLY = {'robot_id', 'frame_id', 'radius', 'control_rate', 'domain_vertices'
              'density_type', 'density_normalization', 'density_offset', 'density_weights',
              'density_means', 'density_sigmas', 'density_covariances', 'integration_method',
              'avoidance', 'avoidance_step', 'velocity_reference', 'command_interface',
-             'density_feedforward', 'density_horizon', 'broadcast_drift',
-             'broadcast_heartbeat', 'pose_input', 'position_noise', 'heading_noise',
-             'velocity_noise', 'yaw_rate_noise', 'measurement_latency',
+             'density_feedforward', 'centroid_feedforward', 'density_horizon',
+             'broadcast_drift', 'broadcast_heartbeat', 'pose_input', 'position_noise',
+             'heading_noise', 'velocity_noise', 'yaw_rate_noise', 'measurement_latency',
              'model_acceleration_noise', 'model_yaw_acceleration_noise',
              'model_acceleration_error', 'safety_sigmas', 'hold_sigmas'}
 
@@ -154,6 +160,7 @@ class AgentConfig:
     command_interface: str
     heading_feedforward: bool
     density_feedforward: bool
+    centroid_feedforward: bool
     density_horizon: float
     avoidance: str
     avoidance_step: str
@@ -387,9 +394,13 @@ def agent_config(params: Mapping[str, Any]) -> AgentConfig:
     method = p['integration_method']
     if method not in METHODS:
         raise ValueError(f'integration_method must be one of {METHODS}, got {method!r}')
-    for flag in ('heading_feedforward', 'density_feedforward', 'reversing_heading'):
+    for flag in ('heading_feedforward', 'density_feedforward', 'centroid_feedforward',
+                 'reversing_heading'):
         if not isinstance(p[flag], bool):
             raise ValueError(f'{flag} must be true or false, got {p[flag]!r}')
+    if p['density_feedforward'] and p['centroid_feedforward']:
+        raise ValueError('density_feedforward and centroid_feedforward are both true: choose '
+                         "one (the centroid's measured motion includes the density's)")
     if not isinstance(p['frame_id'], str) or not p['frame_id']:
         raise ValueError(f'frame_id must be a non-empty string, got {p["frame_id"]!r}')
     flat = _floats(p, 'domain_vertices')
@@ -419,6 +430,7 @@ def agent_config(params: Mapping[str, Any]) -> AgentConfig:
         command_interface=_choice(p, 'command_interface', COMMAND_INTERFACES),
         heading_feedforward=p['heading_feedforward'],
         density_feedforward=p['density_feedforward'],
+        centroid_feedforward=p['centroid_feedforward'],
         density_horizon=_positive(p, 'density_horizon'), avoidance=avoidance_mode(p['avoidance']),
         avoidance_step=_choice(p, 'avoidance_step', ('implicit', 'explicit')),
         barrier_gain=_positive(p, 'barrier_gain'),
