@@ -354,8 +354,11 @@ def test_the_visualizer_draws_only_states_an_agent_would_accept(tmp_path):
             probe.state(0, 1, 0.5, 0.5, stamp=now)                    # good
             probe.state(1, 1, math.nan, 0.5, stamp=now)               # NaN
             probe.state(2, 1, 1.5, 1.5, frame='map', stamp=now)       # foreign frame
-            probe.state(7, 1, 1.5, 1.5, stamp=now)                    # not in the team
+            # A drawing takes each robot's newest: the next one of robot 1 after one. (Not in
+            # the team: refused on arrival, after the NaN's warning, which is logged then.)
+            probe.spin(1.0)
             probe.state(1, 1, 1.5, 1.5, name='robot_2', stamp=now)    # name and id disagree
+            probe.state(7, 1, 1.5, 1.5, stamp=now)                    # not in the team
             probe.spin(1.0)
             drawn = {m.ns for m in arrays[-1].markers if m.ns.startswith('robot_')}
             assert drawn == {'robot_0'}

@@ -407,6 +407,26 @@ def _status_little_endian(data: bytes) -> StatusFields:
                         unauthenticated, implausible, writers, sequence, tag)
 
 
+def _robot_id(r: _Reader) -> int:
+    _time(r)
+    r.string()
+    return int(r.unpack('I', 4)[0])
+
+
+def robot_id_of(data: bytes) -> int | None:
+    """The robot id of the AgentState or CoverageStatus serialized in ``data`` (both begin
+    with a std_msgs/Header and the uint32 robot_id; nothing else is read: a reader that keeps
+    messages per robot and decodes them later), or None when the bytes do not reach it.
+    """
+    if data[:2] == _LE:
+        try:
+            pos = _header_little_endian(data)[3]
+            return int(_STATUS_ID.unpack_from(data, pos)[0])
+        except (IndexError, struct.error, UnicodeDecodeError):
+            return None
+    return _decoded(data, _robot_id)
+
+
 def decode_status(data: bytes) -> StatusFields | None:
     """Every field of the CoverageStatus serialized in ``data`` (for its verification), or
     None when the bytes are not one.

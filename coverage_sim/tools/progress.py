@@ -10,7 +10,8 @@ import time
 from typing import Any
 
 from coverage_agents.messages.auth import TeamKey, Verifier
-from coverage_agents.messages.wire import decode_status, decode_status_cell
+from coverage_agents.messages.inbox import Inbox
+from coverage_agents.messages.wire import StatusFields, decode_status
 from coverage_sim.world.scenario import Scenario
 
 #: Wall seconds between two redraws of the progress line.
@@ -72,24 +73,27 @@ class ProgressWatcher:
                                       STREAM_LATCHED)
         self.last_print = 0.0
         self.show = show
-        self.verifier = Verifier(key) if key is not None else None
+        # Read at each redraw and while the answers to the last tick are awaited.
+        verifier = Verifier(key) if key is not None else None
+        self.inbox: Inbox[StatusFields] = Inbox(
+            decode_status, verifier.status if verifier is not None else None,
+            'coverage status', team=scenario.n_robots)
 
     def on_status(self, data: bytes) -> None:
-        """Keep each robot's latest position error and tick (a malformed status, or with the
-        team's key one whose tag fails, is skipped: the recorder keeps it and the analysis
-        counts it).
+        """Keep a robot's status as received (:class:`Inbox`: the agents send N a
+        tick, the progress line needs each robot's newest a few times a second).
         """
-        if self.verifier is None:
-            msg = decode_status_cell(data)
-        else:
-            status = decode_status(data)
-            if status is None or self.verifier.status(status) is not None:
-                return
-            msg = status.cell()
-        if msg is None:
-            return
-        self.errors[msg.robot_id] = msg.position_error
-        self.answered[msg.robot_id] = max(msg.tick, self.answered.get(msg.robot_id, -1))
+        self.inbox.add(data)
+
+    def read_statuses(self) -> None:
+        """Take each robot's newest status that decodes and, with the team's key, verifies:
+        its position error and tick (one that fails is skipped: the recorder keeps it and
+        the analysis counts it).
+        """
+        for status in self.inbox.take()[0]:
+            self.errors[status.robot_id] = status.position_error
+            self.answered[status.robot_id] = max(status.tick,
+                                                 self.answered.get(status.robot_id, -1))
 
     def wait_for_answers(self, tick: int, robots: set[int], timeout: float) -> set[int]:
         """Spin until every robot of ``robots`` has reported ``tick`` (or ``timeout`` wall
@@ -97,6 +101,7 @@ class ProgressWatcher:
         """
         deadline = time.monotonic() + timeout
         while True:
+            self.read_statuses()
             silent = {i for i in robots if self.answered.get(i, -1) < tick}
             if not silent or time.monotonic() >= deadline:
                 return silent
@@ -117,6 +122,7 @@ class ProgressWatcher:
                 not last and time.monotonic() - self.last_print < PROGRESS_PERIOD):
             return
         self.last_print = time.monotonic()
+        self.read_statuses()
         t = float(self.sim.get('t', 0.0))
         frac = min(1.0, t / self.duration) if self.duration > 0 else 0.0
         bar = '#' * int(30 * frac) + '-' * (30 - int(30 * frac))

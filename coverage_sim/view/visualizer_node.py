@@ -29,7 +29,13 @@ from coverage_agents.messages.auth import (
     key_from_parameters,
 )
 from coverage_agents.messages.density_msg import update_from_message
-from coverage_agents.messages.wire import decode_agent_state, decode_status, decode_status_cell
+from coverage_agents.messages.inbox import Inbox
+from coverage_agents.messages.wire import (
+    StateFields,
+    StatusFields,
+    decode_agent_state,
+    decode_status,
+)
 from coverage_agents.nodes.agent_node import EXTRA_PARAMETERS
 from coverage_agents.nodes.ros_common import (
     AGENT_STATES_TOPIC,
@@ -99,9 +105,16 @@ class Visualizer(Node):
         # Bytes (coverage_sim.view.marker_wire), not a MarkerArray: rclpy's conversion of hundreds
         # of Marker objects and thousands of Points cost most of this node's time at N = 100.
         self.pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, RELIABLE)
-        # Raw: decoded by coverage_agents.messages.wire, a few us instead of rclpy's message
-        # objects
-        # (40 messages per tick at N = 20, most of which are never drawn at 10 Hz).
+        # Raw: kept as bytes per robot and decoded (coverage_agents.messages.wire: a few us
+        # instead of rclpy's message objects) and verified only when drawn (Inbox: of the 40
+        # messages per tick at N = 20, those a drawing at marker_rate uses).
+        verifier = self.verifier
+        self.states: Inbox[StateFields] = Inbox(
+            decode_agent_state, verifier.state if verifier is not None else None,
+            'agent state', team=team)
+        self.statuses: Inbox[StatusFields] = Inbox(
+            decode_status, verifier.status if verifier is not None else None,
+            'coverage status', team=team)
         # Best effort: a drawing needs the newest state and cell of each robot, and the
         # agents' writers need not wait for a display's acknowledgements.
         self.create_subscription(AgentState, AGENT_STATES_TOPIC, self.on_state, NEWEST_QOS,
@@ -123,33 +136,32 @@ class Visualizer(Node):
                                       f'{self.view.rejected})')
 
     def on_state(self, data: bytes) -> None:
-        """A robot's state (serialized): its disk and heading."""
-        msg = decode_agent_state(data)
-        if msg is None:
-            return self._count(self.view.reject(f'malformed agent state ({len(data)} bytes)'))
-        reason = self.verifier.state(msg) if self.verifier is not None else None
-        if reason is not None:
-            return self._count(self.view.reject(f'robot {msg.robot_id}: {reason}'))
-        return self._count(self.view.add_state(msg.robot_id, msg.name, msg.frame_id, msg.x,
-                                               msg.y, msg.theta, msg.v, msg.w, msg.radius,
-                                               msg.stamp))
+        """A robot's state (serialized): kept until the next drawing (:meth:`read`)."""
+        refused = self.states.add(data)
+        if refused is not None:
+            self._count(self.view.reject(refused))
 
     def on_status(self, data: bytes) -> None:
-        """A robot's diagnostics (serialized): its cell and centroid."""
-        if self.verifier is None:
-            msg = decode_status_cell(data)
-        else:
-            status = decode_status(data)
-            reason = self.verifier.status(status) if status is not None else None
-            if reason is not None and status is not None:
-                return self._count(self.view.reject(f'cell of robot {status.robot_id}: '
-                                                    f'{reason}'))
-            msg = status.cell() if status is not None else None
-        if msg is None:
-            return self._count(self.view.reject(f'malformed coverage status ({len(data)} '
-                                                f'bytes)'))
-        return self._count(self.view.add_status(msg.robot_id, msg.frame_id, msg.polygon,
-                                                msg.centroid, msg.stamp))
+        """A robot's diagnostics (serialized): kept until the next drawing."""
+        refused = self.statuses.add(data)
+        if refused is not None:
+            self._count(self.view.reject(refused))
+
+    def read(self) -> None:
+        """Take each robot's newest state (disk, heading) and status (cell, centroid) that
+        decode and, with the team's key, verify (:class:`Inbox`); count what was refused.
+        """
+        states, refused = self.states.take()
+        for msg in states:
+            self._count(self.view.add_state(msg.robot_id, msg.name, msg.frame_id, msg.x, msg.y,
+                                            msg.theta, msg.v, msg.w, msg.radius, msg.stamp))
+        statuses, refused_statuses = self.statuses.take()
+        for status in statuses:
+            cell = status.cell()
+            self._count(self.view.add_status(cell.robot_id, cell.frame_id, cell.polygon,
+                                             cell.centroid, cell.stamp))
+        for reason in refused + refused_statuses:
+            self._count(self.view.reject(reason))
 
     def on_density(self, msg: Density) -> None:
         """A density: drawn from the first tick at or after its stamp, if an agent would
@@ -174,6 +186,7 @@ class Visualizer(Node):
 
     def on_timer(self) -> None:
         """Publish the markers of every robot, live or silent."""
+        self.read()
         now = self.get_clock().now().nanoseconds * 1e-9
         density = self.densities.in_force(now).at(now)
         if density is not self.drawn:
