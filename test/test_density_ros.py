@@ -157,6 +157,11 @@ def test_a_density_sent_by_hand_reaches_every_agent_of_a_real_time_run(tmp_path)
             proc.wait()
     assert sent.returncode == 0, sent.stdout + sent.stderr
     assert 'sim time (/clock)' in sent.stdout and 'ros2 topic pub' in sent.stdout
+    # Stamped one second ahead of the swarm's clock (the default --in): in force at the same
+    # tick in every agent that has it by then.
+    stamp, now = map(float, re.search(r'stamp ([\d.]+) s \(sim time \(/clock\) ([\d.]+) s\)',
+                                      sent.stdout).groups())
+    assert stamp - now == pytest.approx(1.0, abs=1e-6), sent.stdout
     assert f'signed with {out / "team.key"}' in sent.stdout
     # 5 agents, the recorder and the visualizer read it. It is sent once the readers the graph
     # shows are matched, and a new participant may not see every one yet (it saw 5 of 7 for
@@ -196,3 +201,25 @@ def test_a_density_is_not_sent_with_the_system_time_where_a_clock_is_silent(tmp_
     assert sent.returncode == 1, sent.stdout + sent.stderr
     assert '/clock has a publisher but no sample of it came within 4.0 s' in sent.stderr
     assert 'sent to' not in sent.stdout and took >= 4.0
+
+
+def test_without_a_clock_on_the_graph_a_density_is_stamped_with_the_system_time(tmp_path):
+    # A real robot's swarm has no /clock: the sender takes the system time, but only once the
+    # graph has stayed the same for DISCOVERY_QUIET (a loaded machine had shown it 6 of 22
+    # readers and not yet the simulator after a second, and the density went out with the
+    # system time, 60 s ahead of every agent's sim clock).
+    from coverage_sim.tools.density_cli import DISCOVERY_QUIET
+    domain = private_domain()
+    density = tmp_path / 'bimodal.yaml'
+    density.write_text(BIMODAL + '\n')
+    with GraphNode(domain, 'robot_without_clock') as graph:
+        graph.node.create_subscription(Density, '/coverage/density', lambda m: None,
+                                       DENSITY_QOS)
+        started = time.time()
+        sent = coverage(['density', 'publish', str(density), '--keep-alive', '0'], domain, 60)
+        took = time.time() - started
+    assert sent.returncode == 0, sent.stdout + sent.stderr
+    stamp, now = map(float, re.search(r'stamp ([\d.]+) s \(system time ([\d.]+) s\)',
+                                      sent.stdout).groups())
+    assert stamp - now == pytest.approx(1.0, abs=1e-6)
+    assert started < now < started + took and took >= DISCOVERY_QUIET

@@ -32,10 +32,16 @@ from coverage_agents.core.density_schedule import (
 )
 from coverage_sim.world.scenario import ScenarioError, apply_override, load_scenario
 
-#: Wall seconds to listen for /clock before the system time is taken as the clock, when the
-#: graph shows no publisher of it (a real robot); with one, the clock is waited for until the
-#: timeout (a loaded machine may take seconds to deliver the first sample).
-CLOCK_WAIT = 1.0
+#: Wall seconds the graph must stay the same (the readers of the density, the publishers of
+#: /clock, the nodes) with no publisher of /clock in it before the system time is taken as the
+#: clock (a real robot): a new participant discovers the others as they announce themselves,
+#: every 3 s in Fast DDS, and on a machine loaded by 20 agent processes it had seen 6 of 22
+#: readers and not yet the simulator after a second. With a publisher of /clock, its sample
+#: is waited for until the timeout (a loaded machine may take seconds to deliver it).
+DISCOVERY_QUIET = 3.5
+#: [s] Default lead of the stamp over the swarm's clock (--in): every agent has the density
+#: before it takes effect, and they all switch at the same tick.
+DEFAULT_LEAD = 1.0
 #: Wall seconds every reader must stay matched before the density is sent.
 SETTLE = 1.0
 
@@ -49,8 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'sigma: 0.2}]"')
     when = parser.add_mutually_exclusive_group()
     when.add_argument('--at', type=float, metavar='T', help="stamp [s] on the swarm's clock")
-    when.add_argument('--in', dest='later', type=float, default=0.0, metavar='DT',
-                      help='in force DT [s] after now (default 0: at the next tick)')
+    when.add_argument('--in', dest='later', type=float, default=DEFAULT_LEAD, metavar='DT',
+                      help=f'in force DT [s] after now (default {DEFAULT_LEAD:g}: every agent '
+                           'has it before, and all switch at the same tick; 0: at once, each '
+                           'agent from the tick it receives it)')
     parser.add_argument('--frame', default='world', help='world frame (default world)')
     parser.add_argument('--scenario', help="check the density against this scenario's "
                                            'domain and frame before sending')
@@ -146,16 +154,19 @@ def _readers_matched(node: Any, pub: Any, clock: list[float], args: argparse.Nam
     def wanted() -> int:
         # Readers the graph shows (other nodes': this node has none of the topic).
         return int(args.readers or max(1, node.count_subscribers(DENSITY_TOPIC)))
-    listen = time.monotonic() + CLOCK_WAIT
-    since = math.inf
+    graph: tuple[int, int, int] | None = None
+    quiet = since = math.inf
     while time.monotonic() < deadline:
         now_wall = time.monotonic()
+        seen = (node.count_subscribers(DENSITY_TOPIC), node.count_publishers(CLOCK_TOPIC),
+                len(node.get_node_names()))
+        if seen != graph:
+            graph, quiet = seen, now_wall
         if pub.get_subscription_count() < wanted():
             since = math.inf
         elif since == math.inf:
             since = now_wall
-        clock_known = bool(clock) or (now_wall >= listen and
-                                      node.count_publishers(CLOCK_TOPIC) == 0)
+        clock_known = bool(clock) or (now_wall - quiet >= DISCOVERY_QUIET and seen[1] == 0)
         if now_wall - since >= SETTLE and clock_known:
             break
         rclpy.spin_once(node, timeout_sec=0.05)
