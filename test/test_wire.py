@@ -18,7 +18,6 @@ from coverage_agents.messages.wire import (
     decode_agent_state,
     decode_odometry,
     decode_status,
-    decode_status_cell,
     decode_tags,
     decode_twist_stamped,
     decode_wheel_torques,
@@ -28,6 +27,7 @@ from coverage_agents.messages.wire import (
     encode_tags,
     encode_twist_stamped,
     encode_wheel_torques,
+    robot_id_of,
 )
 from coverage_agents.nodes.ros_common import to_time
 
@@ -230,18 +230,17 @@ def test_encoded_coverage_status_is_rclpys(seed):
     m.tag = list(fields['tag'])
     encoded = encode_coverage_status(**fields)
     assert same_message(encoded, m)
-    cell = decode_status_cell(encoded)
-    assert cell is not None
+    full = decode_status(encoded)
+    assert full is not None
+    cell = full.cell()
     assert (cell.stamp, cell.frame_id, cell.robot_id) == (from_stamp(to_time(stamp)),
                                                           fields['frame_id'], fields['robot_id'])
     reference = deserialize_message(serialize_message(m), CoverageStatus)
     assert cell.polygon == [(p.x, p.y) for p in reference.cell.points]
     assert cell.centroid == fields['centroid']
     assert (cell.tick, cell.position_error) == (reference.tick, reference.position_error)
-    full = decode_status(encoded)
-    assert full is not None and full == decode_status(serialize_message(m))
+    assert full == decode_status(serialize_message(m))
     assert full == _status(_Reader(encoded, '<'))   # the fast path is the generic reader's
-    assert full.cell() == cell
     for name in ('cell_mass', 'cell_cost', 'neighbour_count', 'cell_exact', 'v_desired',
                  'w_desired', 'repulsing_neighbours', 'compute_time', 'rejected_messages',
                  'braking', 'step_interval', 'max_neighbour_age', 'impersonations',
@@ -268,21 +267,20 @@ def test_malformed_command_and_status_bytes_give_none():
         neighbour_count=3, cell_exact=True, v_desired=0.0, w_desired=0.0,
         repulsing_neighbours=0, compute_time=0.0, rejected_messages=0, braking='',
         step_interval=0.05, max_neighbour_age=0.0)
-    assert decode_status_cell(status) is not None
     for decode, good in ((decode_wheel_torques, torque), (decode_twist_stamped, twist)):
         assert decode(good) is not None
         assert all(decode(good[:k]) is None for k in range(len(good)))
-    # the status is read up to its centroid: every truncation before that end is rejected,
-    # and read whole (for its tag), every truncation
-    end = 4 + 8 + 4 + 6 + 2 + 4 + 8 + 4 + 3 * 3 * 4 + 8 + 4 * 8
-    assert decode_status_cell(status[:end]) is not None
-    assert all(decode_status_cell(status[:k]) is None for k in range(end))
+    # the status is read whole (for its tag): every truncation is rejected; its robot id
+    # (robot_id_of, what a display's inbox reads on arrival) is in bytes 24-27
     assert decode_status(status) is not None
     assert all(decode_status(status[:k]) is None for k in range(len(status)))
+    assert robot_id_of(status) == 0 and robot_id_of(status[:28]) == 0
+    assert all(robot_id_of(status[:k]) is None for k in range(28))
     # a vertex count beyond the bytes
-    assert decode_status_cell(status[:36] + (10**9).to_bytes(4, 'little') + status[40:]) is None
+    assert decode_status(status[:36] + (10**9).to_bytes(4, 'little') + status[40:]) is None
+    assert robot_id_of(b'') is None and robot_id_of(b'\x01\x07\x00\x00' + status[4:]) is None
     for data in (b'', b'\x01\x07\x00\x00' + status[4:],
                  bytes(rng.randrange(256) for _ in range(120))):
-        assert decode_status_cell(data) is None
+        assert decode_status(data) is None
         assert decode_wheel_torques(data) is None
         assert decode_twist_stamped(data) is None

@@ -256,21 +256,6 @@ def _points(flat: Sequence[float | int]) -> list[tuple[float, float]]:
     return [(float(flat[k]), float(flat[k + 1])) for k in range(0, len(flat), 3)]
 
 
-def _cell(r: _Reader) -> CellFields:
-    sec, nanosec, frame_id, robot_id, tick, flat = _status_head(r)
-    r.skip(8, 1)                    # cell_mass
-    cx, cy, _cz, error = r.unpack('d', 8, 4)
-    return CellFields(_seconds(sec, nanosec), frame_id, robot_id, tick, _points(flat),
-                      (float(cx), float(cy)), float(error))
-
-
-def decode_status_cell(data: bytes) -> CellFields | None:
-    """The cell, centroid, tick and position error of the CoverageStatus serialized in
-    ``data``, or None when the bytes are not one (the fields after them are not read).
-    """
-    return _decoded(data, _cell)
-
-
 class StatusFields(NamedTuple):
     """Every field of a coverage_msgs/CoverageStatus (stamp in seconds and as sec, nanosec;
     the cell's vertices as (x, y), their z being 0).
@@ -308,7 +293,7 @@ class StatusFields(NamedTuple):
     tag: bytes
 
     def cell(self) -> CellFields:
-        """What :func:`decode_status_cell` gives of the same bytes."""
+        """What a drawing and a progress line use of the status."""
         return CellFields(self.stamp, self.frame_id, self.robot_id, self.tick, self.polygon,
                           self.centroid, self.position_error)
 
