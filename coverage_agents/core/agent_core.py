@@ -397,13 +397,12 @@ class AgentCore:
 
     def _ahead(self, target: Point, rate_x: float, rate_y: float) -> Point:
         """The goal C + u / k_v of a feed-forward of the centroid's velocity u [m/s] (at most
-        the accepted speed), kept in the domain.
+        the robot's speed limit: v_max, else the accepted speed), kept in the domain.
         """
         cfg = self.config
-        speed = math.hypot(rate_x, rate_y)
-        if speed > cfg.bounds.max_speed:
-            rate_x, rate_y = (rate_x * cfg.bounds.max_speed / speed,
-                              rate_y * cfg.bounds.max_speed / speed)
+        speed, limit = math.hypot(rate_x, rate_y), cfg.speed_limit
+        if speed > limit:
+            rate_x, rate_y = rate_x * limit / speed, rate_y * limit / speed
         goal = (target[0] + rate_x / cfg.k_v, target[1] + rate_y / cfg.k_v)
         return goal if cfg.domain.contains(goal) else cfg.domain.project(goal)
 
