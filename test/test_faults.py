@@ -528,6 +528,44 @@ def test_a_signal_to_the_runner_stops_every_process_it_started(tmp_path, signum)
     assert (out / 'bag' / 'metadata.yaml').is_file()     # the recorder closed its bag
 
 
+def test_a_stop_signal_during_the_watchers_spin_lets_the_callback_finish_then_stops():
+    # The runner's SIGINT, raised as KeyboardInterrupt inside a callback of its executor, once
+    # came out of spin_once as RuntimeError ('Unable to convert call argument') and the run
+    # ended with 1 and a traceback instead of stopping cleanly (fresh clone 87). The handler
+    # now only marks it while the watcher spins; the spin raises it once it has returned.
+    from types import SimpleNamespace
+
+    from coverage_sim.tools.progress import ProgressWatcher
+    from coverage_sim.tools.runner import _stopper
+    from coverage_sim.world.scenario import load_scenario
+    saved = dict(os.environ)           # (the watcher takes the domain into os.environ)
+    watcher = ProgressWatcher(ros_env(private_domain()),
+                              load_scenario(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml'),
+                              show=False)
+    finished = []
+
+    def signalled():
+        os.kill(os.getpid(), signal.SIGINT)    # handled at once, in this callback
+        finished.append(True)
+
+    previous = signal.signal(signal.SIGINT, _stopper(SimpleNamespace(watcher=watcher)))
+    try:
+        watcher.node.create_timer(0.05, signalled)
+        with pytest.raises(KeyboardInterrupt):
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline:
+                watcher.spin(0.1)
+        assert finished and all(finished)      # the callback ran to its end
+        assert not watcher.interrupted
+        with pytest.raises(KeyboardInterrupt):  # not spinning: raised at once
+            signal.raise_signal(signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        watcher.close()
+        os.environ.clear()
+        os.environ.update(saved)
+
+
 HUNG_NODE = """
 import sys, time
 import rclpy.node

@@ -73,6 +73,8 @@ class ProgressWatcher:
                                       STREAM_LATCHED)
         self.last_print = 0.0
         self.show = show
+        self.spinning = False      # inside the executor's spin_once (spin)
+        self.interrupted = False   # a stop signal came during it
         # Read at each redraw and while the answers to the last tick are awaited.
         verifier = Verifier(key) if key is not None else None
         self.inbox: Inbox[StatusFields] = Inbox(
@@ -95,6 +97,30 @@ class ProgressWatcher:
             self.answered[status.robot_id] = max(status.tick,
                                                  self.answered.get(status.robot_id, -1))
 
+    def spin(self, seconds: float) -> None:
+        """One spin of the executor (at most ``seconds``). A SIGINT or SIGTERM that comes
+        meanwhile is raised as KeyboardInterrupt once the spin has returned (``interrupt``),
+        never inside the executor: raised there, in a callback's call, it came out of
+        spin_once as a RuntimeError ('Unable to convert call argument') and the runner ended
+        with 1 instead of stopping the run.
+        """
+        self.spinning = True
+        try:
+            self.executor.spin_once(timeout_sec=seconds)
+        finally:
+            self.spinning = False
+        if self.interrupted:
+            self.interrupted = False
+            raise KeyboardInterrupt
+
+    def interrupt(self) -> bool:
+        """A signal to stop came (from the runner's handler): True when it is raised after the
+        current spin (:meth:`spin`), False when no spin is going on (raise it at once).
+        """
+        if self.spinning:
+            self.interrupted = True
+        return self.spinning
+
     def wait_for_answers(self, tick: int, robots: set[int], timeout: float) -> set[int]:
         """Spin until every robot of ``robots`` has reported ``tick`` (or ``timeout`` wall
         seconds passed); the robots that did not (empty when they all did).
@@ -105,7 +131,7 @@ class ProgressWatcher:
             silent = {i for i in robots if self.answered.get(i, -1) < tick}
             if not silent or time.monotonic() >= deadline:
                 return silent
-            self.executor.spin_once(timeout_sec=0.05)
+            self.spin(0.05)
 
     def poll(self, seconds: float) -> None:
         """Spin for ``seconds`` and redraw the progress line (at most every
@@ -113,7 +139,7 @@ class ProgressWatcher:
         """
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
+            self.spin(max(0.0, deadline - time.monotonic()))
         self.draw()
 
     def draw(self, last: bool = False) -> None:

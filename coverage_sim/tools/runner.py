@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,9 +53,15 @@ FINAL_ANSWER_TIMEOUT = 10.0
 KEPT_UP = 0.95
 
 
-def _terminate(signum: int, frame: object) -> None:
-    """SIGTERM to the runner: stop the run as Ctrl-C does (children stopped cleanly)."""
-    raise KeyboardInterrupt
+def _stopper(session: Session) -> Callable[[int, object], None]:
+    """The runner's handler of SIGINT and SIGTERM: stop the run (children stopped cleanly) by
+    KeyboardInterrupt, raised at once or, while the watcher spins its executor, once the spin
+    has returned (ProgressWatcher.spin).
+    """
+    def stop(signum: int, frame: object) -> None:
+        if session.watcher is None or not session.watcher.interrupt():
+            raise KeyboardInterrupt
+    return stop
 
 
 #: Wall seconds the runner waits for a process it sent SIGKILL to be gone.
@@ -420,10 +427,11 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     """
     session = Session(scenario, out, mode, progress, domain_id, faults, robots_per_process,
                       markers, live, placement, key_file)
-    previous_term = signal.signal(signal.SIGTERM, _terminate)
-    # SIGINT (Ctrl-C, kill -INT) raises KeyboardInterrupt even when the runner was started
-    # with SIGINT ignored (a shell's background job is).
-    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    stop = _stopper(session)
+    previous_term = signal.signal(signal.SIGTERM, stop)
+    # SIGINT (Ctrl-C, kill -INT) stops the run even when the runner was started with SIGINT
+    # ignored (a shell's background job is).
+    previous_int = signal.signal(signal.SIGINT, stop)
     code = 0
     try:
         code = session.supervise(*session.start())
