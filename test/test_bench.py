@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 import re
 import subprocess
 
@@ -81,8 +82,13 @@ def test_the_ab_table_runs_each_pair_side_by_side_and_says_what_b_changed(tmp_pa
     assert not (out / 'ab.failed.txt').exists()
     rows = {r['role']: r for r in csv.DictReader(open(out / 'ab.csv'))}
     assert set(rows) == {'agent', 'simulator', 'recorder', 'visualizer', 'runner', 'all'}
-    for r in rows.values():
+    for role, r in rows.items():
         a, b = float(r['A_cpu_ms_per_tick']), float(r['B_cpu_ms_per_tick'])
+        if role in ('runner', 'visualizer') and not (a > 0 and b > 0):
+            # below the 10 ms resolution of a process's CPU time in a run of 1 s (the runner
+            # reads its 3 statuses a tick only when it needs them): no ratio
+            assert a >= 0 and b >= 0 and math.isnan(float(r['ratio_median'])), r
+            continue
         assert a > 0 and b > 0, r
         # one pair: its ratio is the median, the least and the largest
         assert float(r['ratio_min']) == float(r['ratio_median']) == float(r['ratio_max'])

@@ -125,7 +125,10 @@ def table_ab(out: Path, case: str, n: int, k: int, duration: float, mode: str, p
                     cost[side][c].append(v)
                 rtf[side].append(float(summary['real_time_factor']))
             for c in columns:
-                ratios[c].append(cost['B'][c][-1] / cost['A'][c][-1])
+                # A role whose CPU in steady state stayed below the clock's resolution (10 ms:
+                # the runner of a short run) in A or B has no ratio.
+                a_ms, b_ms = cost['A'][c][-1], cost['B'][c][-1]
+                ratios[c].append(b_ms / a_ms if a_ms > 0.0 and b_ms > 0.0 else math.nan)
     rows = []
     for c in columns:
         r = [x for x in ratios[c] if math.isfinite(x)]
