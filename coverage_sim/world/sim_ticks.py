@@ -34,6 +34,12 @@ EXIT_NO_ROBOTS = 4
 EXIT_ANOTHER_SIMULATOR = 5
 #: [s] wall clock between the warnings of a start held by another simulator.
 ANOTHER_SIMULATOR_WARNING_PERIOD = 5.0
+#: [s] wall clock from this node's start before tick 0 may go out: a new participant learns
+#: of the others as they announce themselves (every 3 s in Fast DDS), and on a loaded machine
+#: a second run's simulator had its own agents matched, had not yet seen the first run's
+#: /clock publisher, and started (fresh clone 90): another simulator is looked for for at
+#: least one announcement period.
+DISCOVERY_WINDOW = 3.5
 
 
 class TickLoop:
@@ -113,7 +119,8 @@ class TickLoop:
         if self.connected_at is None and self.connected():
             self.connected_at = now
             self.get_logger().info('every agent is connected')
-        if self.connected_at is not None and now - self.connected_at >= self.settle_time:
+        if self.connected_at is not None and now - self.connected_at >= self.settle_time and \
+                now - self.start_wall >= DISCOVERY_WINDOW:
             self.started = True
         elif now - self.start_wall > self.startup_timeout:
             self.get_logger().warning('not every agent connected; starting anyway')
