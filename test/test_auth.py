@@ -8,6 +8,7 @@ import collections
 import hmac
 import math
 import os
+import random
 import struct
 
 import pytest
@@ -114,6 +115,33 @@ def test_a_state_verifies_once_and_every_forgery_is_named():
     forged = decode_agent_state(bytes(raw))._replace(x=1.5)
     assert verifier.state(forged) == WRONG_TAG
     assert verifier.state(decode_agent_state(bytes(raw))) is None
+
+
+def test_the_state_check_is_the_general_check_of_its_canonical_bytes():
+    # Verifier.state does check(STATE, ..., state_body_of(m)) in one function: on a stream of
+    # genuine, forged, replayed, stale and foreign states both give the same answers in turn.
+    key, other = new_key('t', 0, 19), new_key('t', 0, 19)
+    rng = random.Random(5)
+    stream = []
+    for k in range(200):
+        robot = rng.choice([0, 3, 19, 20, 2**32 - 1])
+        start = NOW + rng.choice([-70_000_000, -11_000_000, 0, 1, 2]) + k
+        sign = rng.choice([signer(key, start), signer(other, start), Signer(None)])
+        m = decode_agent_state(sign.state(rng.uniform(0, 1e4), rng.choice(['world', 'w']),
+                                          robot, f'robot_{robot}', rng.randrange(2**64),
+                                          *(rng.uniform(-9, 9) for _ in range(6)),
+                                          rng.random() < 0.5))
+        if rng.random() < 0.2:
+            m = m._replace(y=m.y + 1e-9)
+        stream.append(m)
+        if rng.random() < 0.3:
+            stream.append(stream[rng.randrange(len(stream))])   # a replay
+    fast, general = (Verifier(key, clock=clock(NOW)) for _ in range(2))
+    answers = [(fast.state(m), general.check(auth.STATE, m.robot_id, m.sequence, m.tag,
+                                              auth.state_body_of(m))) for m in stream]
+    assert all(a == b for a, b in answers)
+    assert {a for a, _ in answers} == {None, UNSIGNED, WRONG_TAG, OUTSIDE_TEAM, STALE, REPLAYED}
+    assert fast.last == general.last
 
 
 def test_a_recording_of_an_earlier_run_is_refused_even_within_the_minute():

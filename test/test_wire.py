@@ -13,7 +13,9 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from coverage_agents.messages.ros_math import from_stamp, split_seconds
 from coverage_agents.messages.wire import (
+    _decoded,
     _Reader,
+    _robot_stamp,
     _status,
     decode_agent_state,
     decode_odometry,
@@ -27,6 +29,7 @@ from coverage_agents.messages.wire import (
     encode_tags,
     encode_twist_stamped,
     encode_wheel_torques,
+    peek_state,
     robot_id_of,
 )
 from coverage_agents.nodes.ros_common import to_time
@@ -83,6 +86,28 @@ def test_odometry_fields_equal_rclpys(seed):
     assert d.values == (p.x, p.y, p.z, q.x, q.y, q.z, q.w, lin.x, lin.y, lin.z, ang.x, ang.y,
                         ang.z)
     assert (d.sec, d.nanosec) == (m.header.stamp.sec, m.header.stamp.nanosec)
+
+
+@pytest.mark.parametrize('seed', range(20))
+def test_peeked_robot_and_stamp_are_the_decoded_ones(seed):
+    # What an agent reads of a state on arrival (it decodes and checks it later): the fast
+    # little-endian path and the generic reader give what the full decoder gives.
+    data = serialize_message(random_state(random.Random(seed)))
+    d = decode_agent_state(data)
+    assert d is not None
+    assert peek_state(data) == (d.robot_id, d.stamp)
+    assert _decoded(data, _robot_stamp) == (d.robot_id, d.stamp)
+
+
+def test_peek_of_truncated_or_foreign_bytes_gives_none():
+    data = serialize_message(random_state(random.Random(3)))
+    d = decode_agent_state(data)
+    assert d is not None
+    pos = 16 + len(d.frame_id.encode()) + 1
+    end = pos + (-pos) % 4 + 4     # the robot id is the last byte read
+    assert peek_state(data[:end]) == (d.robot_id, d.stamp)
+    assert all(peek_state(data[:k]) is None for k in range(end))
+    assert peek_state(b'\x01\x07\x00\x00' + data[4:]) is None
 
 
 def test_malformed_bytes_give_none_never_raise():

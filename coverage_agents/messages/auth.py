@@ -109,6 +109,7 @@ _OPAD = bytes(b ^ 0x5C for b in range(256))
 _STAMP = struct.Struct('<iI')        # sec, nanosec
 _U32 = struct.Struct('<I')
 _STATE_TAIL = struct.Struct('<Q6d?')
+_STATE_HEAD = struct.Struct(f'<{len(STATE)}sIQiI')   # kind, robot id, sequence, stamp
 _TORQUES = struct.Struct('<2d')
 _SIX = struct.Struct('<6d')
 _ODOMETRY = struct.Struct('<13d')
@@ -323,8 +324,30 @@ class Verifier:
         self.last: dict[tuple[bytes, int], int] = {}
 
     def state(self, m: StateFields, now_us: int | None = None) -> str | None:
-        """:meth:`check` of a decoded coverage_msgs/AgentState."""
-        return self.check(STATE, m.robot_id, m.sequence, m.tag, state_body_of(m), now_us)
+        """:meth:`check` of a decoded coverage_msgs/AgentState.
+
+        The same steps as ``check(STATE, ..., state_body_of(m))`` in one function (an agent
+        checks every team mate's state of every tick: 19 a tick at N = 20, each called from a
+        callback of its own, whose caches the rest of the process keeps cold; test_auth checks
+        it against :meth:`check`).
+        """
+        sequence, tag, robot_id = m.sequence, m.tag, m.robot_id
+        if sequence == 0 and tag == ZERO_TAG:
+            return UNSIGNED
+        key = self.key
+        if not key.first <= robot_id <= key.last:
+            return OUTSIDE_TEAM
+        inner_pad, outer_pad = key._pads
+        inner = inner_pad.copy()
+        inner.update(_STATE_HEAD.pack(STATE, robot_id, sequence, m.sec, m.nanosec) +
+                     _sender(m.frame_id, robot_id, m.name) +
+                     _STATE_TAIL.pack(m.tick, m.x, m.y, m.theta, m.v, m.w, m.radius,
+                                      m.impersonated))
+        outer = outer_pad.copy()
+        outer.update(inner.digest())
+        if not hmac.compare_digest(outer.digest()[:TAG_BYTES], tag):
+            return WRONG_TAG
+        return self._in_order(STATE, robot_id, sequence, False, now_us)
 
     def status(self, m: StatusFields, now_us: int | None = None) -> str | None:
         """:meth:`check` of a decoded coverage_msgs/CoverageStatus."""
@@ -367,6 +390,13 @@ class Verifier:
             return OUTSIDE_TEAM
         if not self.key.verifies(kind, robot_id, sequence, tag, body):
             return WRONG_TAG
+        return self._in_order(kind, robot_id, sequence, operator, now_us)
+
+    def _in_order(self, kind: bytes, robot_id: int, sequence: int, operator: bool,
+                  now_us: int | None) -> str | None:
+        """The sequence checks of :meth:`check` of an authentic message: None (it is then the
+        last accepted of its robot and kind), STALE or REPLAYED.
+        """
         now = self.clock() if now_us is None else now_us
         if not operator and abs(sequence - now) > self.window:
             return STALE

@@ -412,6 +412,29 @@ def robot_id_of(data: bytes) -> int | None:
     return _decoded(data, _robot_id)
 
 
+def _robot_stamp(r: _Reader) -> tuple[int, float]:
+    sec, nanosec = _time(r)
+    r.string()
+    return int(r.unpack('I', 4)[0]), _seconds(sec, nanosec)
+
+
+def peek_state(data: bytes) -> tuple[int, float] | None:
+    """(robot id, stamp [s]) of the AgentState serialized in ``data``, read without decoding
+    the rest (what a reader that checks states later needs to know on arrival: whose state it
+    is, of which tick), or None when the bytes do not reach them. The same values as
+    :func:`decode_agent_state` gives of a well-formed state.
+    """
+    if data[:2] == _LE:
+        try:
+            sec, nanosec, n = _STAMP_LEN.unpack_from(data, 4)
+            pos = 16 + n
+            (robot_id,) = _STATUS_ID.unpack_from(data, pos + (-pos) % 4)
+        except struct.error:
+            return None
+        return int(robot_id), _seconds(sec, nanosec)
+    return _decoded(data, _robot_stamp)
+
+
 def decode_status(data: bytes) -> StatusFields | None:
     """Every field of the CoverageStatus serialized in ``data`` (for its verification), or
     None when the bytes are not one.

@@ -140,6 +140,7 @@ class MeasurementIntake:
         if problem:
             self.reject(f'own {self.intake.name}: {problem}; braking', 'runaway')
             return self.brake_now(own, tick, f'own {self.intake.name}: {problem}', interval)
+        self.read_states()   # what came since the last step, before this tick's state
         self.broadcast_state(own, now, tick)
         self.start_step(own, now, tick, interval)
         return None

@@ -5,6 +5,15 @@ apart from impostors, faults injected, kept in the neighbour table.
 (a mixin of the node). :func:`verify_state` and :func:`neighbour_state` are what every
 receiver of a state does with it, the agent container too. A kept state that completes the
 pending tick starts its step (:meth:`Stepper.heard`, :mod:`coverage_agents.nodes.agent_step`).
+
+The states are read in batches: on arrival a state is only kept as received, its robot and
+stamp peeked (:func:`~coverage_agents.messages.wire.peek_state`); all the unread ones are
+decoded, checked and kept (:meth:`NeighbourIntake.read_states`) when the peeked ones cover
+every robot the pending step awaits, when the robot's own measurement starts a tick, before
+any step, and when UNREAD_LIMIT are waiting. Each state is checked as before, in the order it
+came, and every refusal counted; a step sees the same table. What changes is that the 19
+checks of a tick at N = 20 run back to back rather than each in a callback of its own, whose
+caches the rest of the process keeps cold (the HMAC of each state about twice as fast).
 """
 
 from __future__ import annotations
@@ -18,11 +27,15 @@ from coverage_agents.core.neighbours import SUSPECT_MEMORY, NeighbourTable
 from coverage_agents.core.state import RobotState
 from coverage_agents.core.validation import received_state_problem
 from coverage_agents.messages.auth import REPLAYED, Verifier
-from coverage_agents.messages.wire import StateFields, decode_agent_state
+from coverage_agents.messages.ros_math import tick_of
+from coverage_agents.messages.wire import StateFields, decode_agent_state, peek_state
 from coverage_agents.nodes.rejections import AUTH
 
 #: How many of its own published states an agent remembers to recognise their echoes.
 OWN_ECHO_TICKS = 200
+#: States kept unread at most (a flood, or a robot without a step pending for long): at that
+#: many they are read, so the memory stays bounded and nothing is dropped unread.
+UNREAD_LIMIT = 1024
 
 
 def verify_state(verifier: Verifier | None, msg: StateFields) -> tuple[str | None, bool]:
@@ -65,10 +78,48 @@ class NeighbourIntake:
             collections.OrderedDict()
         self.impersonations = 0
         self.impersonated_at = -math.inf   # stamp of the newest state impersonating this robot
+        self.unread: list[bytes] = []   # states as received, in their order (read_states)
+        self.peeked: set[int] = set()   # awaited robots with an unread state of the tick
+        self.reading = False            # read_states is running: no step in between
 
     def on_state_data(self, data: bytes) -> None:
-        """A neighbour's state as received (serialized)."""
-        self.on_state(decode_agent_state(data))
+        """A neighbour's state as received (serialized): kept unread, and all the unread ones
+        read (:meth:`read_states`) when they are UNREAD_LIMIT, or when the peeked robot and
+        stamp of this one complete the robots the pending step awaits; then the step, if the
+        states read did complete them.
+        """
+        unread = self.unread
+        unread.append(data)
+        awaiting = self.awaiting
+        if len(unread) < UNREAD_LIMIT:
+            if not awaiting or self.pending is None:
+                return None
+            peek = peek_state(data)
+            if peek is None or peek[0] not in awaiting or \
+                    tick_of(peek[1], self.config.control_rate) < self.pending[1]:
+                return None
+            self.peeked.add(peek[0])
+            if len(self.peeked) < len(awaiting):
+                return None
+        self.read_states()
+        if self.pending is not None and self.awaiting is not None and not self.awaiting:
+            self.try_step()
+        return None
+
+    def read_states(self) -> None:
+        """Decode, check and keep (:meth:`on_state`) every unread state, in the order they
+        came; none starts a step meanwhile (the caller steps when it is due).
+        """
+        if not self.unread:
+            return
+        unread, self.unread = self.unread, []
+        self.peeked.clear()
+        self.reading = True
+        try:
+            for data in unread:
+                self.on_state(decode_agent_state(data))
+        finally:
+            self.reading = False
 
     def on_state(self, msg: StateFields | None) -> None:
         """A neighbour's state (decoded by :func:`decode_agent_state`; None: the bytes were
@@ -160,7 +211,7 @@ class NeighbourIntake:
         tick, why, kind = self.table.admit(state, replayed)
         if tick is None:
             return self.reject(why, kind or AUTH)
-        if self.heard(state.robot_id, tick):
+        if self.heard(state.robot_id, tick) and not self.reading:
             self.try_step()
         return None
 

@@ -60,6 +60,7 @@ class Stepper:
         """
         self.pending = (own, tick, time.monotonic() + self.neighbour_wait(now), interval)
         self.awaiting = None
+        self.peeked.clear()
         self.try_step()
 
     def brake_now(self, own: RobotState, tick: int, reason: str, interval: float) -> None:
@@ -124,6 +125,7 @@ class Stepper:
         The robots still awaited for the pending tick are kept in a set computed once per
         tick, so each arriving state costs O(1), not a scan of the team.
         """
+        self.read_states()
         if self.pending is None:
             return None
         own, tick, deadline, interval = self.pending
