@@ -5,6 +5,7 @@ signed states come from two places (coverage_agents/messages/auth.py, core/neigh
 from __future__ import annotations
 
 import collections
+import hashlib
 import hmac
 import math
 import os
@@ -183,9 +184,10 @@ def test_the_tag_covers_the_fields_not_the_framing():
     assert Verifier(key, clock=clock()).state(decoded) is None
 
 
-def test_a_tag_is_hmac_sha256_of_the_canonical_bytes_as_documented():
-    """The tag, written out from the module docstring with the standard library's HMAC (the
-    key computes it with precomputed pads), for a signed state and for secrets of any length.
+def test_a_tag_is_keyed_blake2b_of_the_canonical_bytes_as_documented():
+    """The tag, written out from the module docstring with the standard library's BLAKE2b (the
+    key copies a BLAKE2b keyed once), for a signed state and for secrets of any usable length;
+    the HMAC-SHA256 tags of the first version verify only where bags are read (legacy).
     """
     key = new_key('t', 0, 19)
     msg = decode_agent_state(state(signer(key)))
@@ -198,13 +200,25 @@ def test_a_tag_is_hmac_sha256_of_the_canonical_bytes_as_documented():
             struct.pack('<Q6d?', msg.tick, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius,
                         msg.impersonated))
     head = struct.pack('<IQ', msg.robot_id, msg.sequence)
-    assert msg.tag == hmac.digest(key.secret, auth.STATE + head + body, 'sha256')[:16]
-    for size in (1, 32, 64, 65, 200):         # shorter, equal to and longer than a block
+    assert msg.tag == hashlib.blake2b(auth.STATE + head + body, key=key.secret,
+                                      digest_size=16).digest()
+    for size in (16, 32, 64):
         other = auth.TeamKey('t', 0, 19, os.urandom(size))
-        for length in (0, 7, 64, 1000):
+        for length in (0, 7, 64, 128, 1000):   # within, at and beyond BLAKE2b's block
             data = os.urandom(length)
-            assert other.tag(auth.TORQUES, 3, 99, data) == hmac.digest(
-                other.secret, auth.TORQUES + struct.pack('<IQ', 3, 99) + data, 'sha256')[:16]
+            assert other.tag(auth.TORQUES, 3, 99, data) == hashlib.blake2b(
+                auth.TORQUES + struct.pack('<IQ', 3, 99) + data, key=other.secret,
+                digest_size=16).digest()
+    for size in (0, 15, 65):   # no key (an unkeyed hash is no MAC), or more than BLAKE2b takes
+        with pytest.raises(ValueError, match='16 to 64 bytes'):
+            auth.TeamKey('t', 0, 19, os.urandom(size))
+    # A state signed as the first version did: refused live, taken from a bag.
+    old = msg._replace(tag=hmac.digest(key.secret, auth.STATE + head + body, 'sha256')[:16])
+    assert Verifier(key, clock=clock()).state(old) == WRONG_TAG
+    assert Verifier(key, clock=clock(), legacy=True).state(old) is None
+    assert Verifier(key, clock=clock(), legacy=True).state(old._replace(x=0.0)) == WRONG_TAG
+    assert not key.verifies(auth.STATE, msg.robot_id, msg.sequence, old.tag, body)
+    assert key.verifies(auth.STATE, msg.robot_id, msg.sequence, old.tag, body, legacy=True)
 
 
 def test_sequences_grow_across_a_restart_without_stored_state():

@@ -6,9 +6,17 @@ of a bag). No rclpy: mypy strict, unit-tested without a ROS graph.
 The model is MAVLink 2's message signing: one secret shared by the team, a per-sender
 sequence that only grows (like MAVLink's timestamp it is the sender's wall clock, in
 microseconds here, so it keeps growing across a restart without stored state), and a
-truncated HMAC-SHA256 over the message. A tag is the first TAG_BYTES bytes of
+message authentication code over the message. A tag is the keyed BLAKE2b (RFC 7693) with a
+digest of TAG_BYTES bytes
 
-    HMAC-SHA256(secret, kind || robot id (u32) || sequence (u64) || canonical body)
+    BLAKE2b-128(key = secret; kind || robot id (u32) || sequence (u64) || canonical body)
+
+Keyed BLAKE2b is a MAC in itself (no HMAC construction is needed around it) and costs one
+hash where HMAC-SHA256, which MAVLink uses, costs two and twice the Python calls: at 20 checks
+an agent makes a tick, a third of the cost. Bags recorded with the HMAC-SHA256 tags of the
+first version (the first TAG_BYTES bytes of HMAC-SHA256(secret, the same bytes)) are still
+read: the analysis of a bag verifies with ``legacy=True`` (:meth:`TeamKey.verifies`); live
+receivers take only BLAKE2b tags.
 
 where ``kind`` names the message type (and the version of its canonical form) and the
 canonical body packs the message's fields little-endian, without alignment padding, strings
@@ -103,9 +111,6 @@ AUTH_PARAMETERS = {
 }
 
 _HEAD = struct.Struct('<IQ')         # robot id, sequence
-_SHA256_BLOCK = 64
-_IPAD = bytes(b ^ 0x36 for b in range(256))   # translate tables: byte -> byte ^ pad
-_OPAD = bytes(b ^ 0x5C for b in range(256))
 _STAMP = struct.Struct('<iI')        # sec, nanosec
 _U32 = struct.Struct('<I')
 _STATE_TAIL = struct.Struct('<Q6d?')
@@ -139,17 +144,17 @@ class TeamKey:
     last: int
     secret: bytes = field(repr=False)
     path: str = ''
-    #: SHA-256 already fed with the secret's inner and outer pads (RFC 2104): a tag is two
-    #: copies and two short hashes, not OpenSSL's HMAC set up again for every message (2.7
-    #: times faster; test_auth checks it against hmac.digest).
-    _pads: tuple[hashlib._Hash, hashlib._Hash] = field(init=False, repr=False, compare=False)
+    #: BLAKE2b already keyed with the secret: a tag is a copy of it, one update and its
+    #: digest (the key block is not hashed again for every message; test_auth checks it
+    #: against hashlib.blake2b with the key).
+    _mac: hashlib.blake2b = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        key = self.secret if len(self.secret) <= _SHA256_BLOCK else \
-            hashlib.sha256(self.secret).digest()
-        key = key.ljust(_SHA256_BLOCK, b'\x00')
-        object.__setattr__(self, '_pads', (hashlib.sha256(key.translate(_IPAD)),
-                                           hashlib.sha256(key.translate(_OPAD))))
+        if not 16 <= len(self.secret) <= 64:
+            raise ValueError(f'a team secret has 16 to 64 bytes (BLAKE2b keys), not '
+                             f'{len(self.secret)}')
+        object.__setattr__(self, '_mac', hashlib.blake2b(key=self.secret,
+                                                         digest_size=TAG_BYTES))
 
     def in_team(self, robot_id: int) -> bool:
         """True when ``robot_id`` is one of the key's team."""
@@ -157,21 +162,28 @@ class TeamKey:
 
     def tag(self, kind: bytes, robot_id: int, sequence: int, body: bytes) -> bytes:
         """The tag of a message of ``kind`` sent by robot ``robot_id`` (module docstring):
-        HMAC-SHA256(secret, kind || id || sequence || body), its first TAG_BYTES bytes.
+        BLAKE2b-128 keyed with the secret, of kind || id || sequence || body.
         """
-        inner_pad, outer_pad = self._pads
-        inner = inner_pad.copy()
-        inner.update(kind + _HEAD.pack(robot_id, sequence) + body)
-        outer = outer_pad.copy()
-        outer.update(inner.digest())
-        return outer.digest()[:TAG_BYTES]
+        mac = self._mac.copy()
+        mac.update(kind + _HEAD.pack(robot_id, sequence) + body)
+        return mac.digest()
+
+    def legacy_tag(self, kind: bytes, robot_id: int, sequence: int, body: bytes) -> bytes:
+        """The tag of the first version (bags recorded with it): the first TAG_BYTES bytes of
+        HMAC-SHA256(secret, kind || id || sequence || body).
+        """
+        message = kind + _HEAD.pack(robot_id, sequence) + body
+        return hmac.digest(self.secret, message, 'sha256')[:TAG_BYTES]
 
     def verifies(self, kind: bytes, robot_id: int, sequence: int, tag: bytes,
-                 body: bytes) -> bool:
-        """True when ``tag`` is the tag of that message (compared in constant time); no
-        sequence check (that is :class:`Verifier`'s).
+                 body: bytes, legacy: bool = False) -> bool:
+        """True when ``tag`` is the tag of that message (compared in constant time), or with
+        ``legacy`` its tag of the first version; no sequence check (that is
+        :class:`Verifier`'s).
         """
-        return hmac.compare_digest(self.tag(kind, robot_id, sequence, body), tag)
+        return hmac.compare_digest(self.tag(kind, robot_id, sequence, body), tag) or \
+            (legacy and hmac.compare_digest(
+                self.legacy_tag(kind, robot_id, sequence, body), tag))
 
     def team_text(self) -> str:
         """The team as people write it: robots 0..19."""
@@ -310,13 +322,14 @@ class Sequencer:
 
 class Verifier:
     """A receiver's check of signed messages, with the last sequence it accepted per robot
-    and kind.
+    and kind. ``legacy``: take the tags of the first version too (the analysis of a bag).
     """
 
     def __init__(self, key: TeamKey, window_us: int = SEQUENCE_WINDOW_US,
                  clock: Callable[[], int] = wall_microseconds,
-                 start_us: int | None = None) -> None:
+                 start_us: int | None = None, legacy: bool = False) -> None:
         self.key = key
+        self.legacy = legacy
         self.window = window_us
         self.clock = clock
         #: the oldest sequence a robot's first message may have (FIRST_SEEN_GRACE_US)
@@ -337,15 +350,14 @@ class Verifier:
         key = self.key
         if not key.first <= robot_id <= key.last:
             return OUTSIDE_TEAM
-        inner_pad, outer_pad = key._pads
-        inner = inner_pad.copy()
-        inner.update(_STATE_HEAD.pack(STATE, robot_id, sequence, m.sec, m.nanosec) +
-                     _sender(m.frame_id, robot_id, m.name) +
-                     _STATE_TAIL.pack(m.tick, m.x, m.y, m.theta, m.v, m.w, m.radius,
-                                      m.impersonated))
-        outer = outer_pad.copy()
-        outer.update(inner.digest())
-        if not hmac.compare_digest(outer.digest()[:TAG_BYTES], tag):
+        mac = key._mac.copy()
+        mac.update(_STATE_HEAD.pack(STATE, robot_id, sequence, m.sec, m.nanosec) +
+                   _sender(m.frame_id, robot_id, m.name) +
+                   _STATE_TAIL.pack(m.tick, m.x, m.y, m.theta, m.v, m.w, m.radius,
+                                    m.impersonated))
+        if not hmac.compare_digest(mac.digest(), tag) and not (
+                self.legacy and key.verifies(STATE, robot_id, sequence, tag,
+                                             state_body_of(m), legacy=True)):
             return WRONG_TAG
         return self._in_order(STATE, robot_id, sequence, False, now_us)
 
@@ -388,7 +400,7 @@ class Verifier:
         sender_known = robot_id == OPERATOR_ID if operator else self.key.in_team(robot_id)
         if not sender_known:
             return OUTSIDE_TEAM
-        if not self.key.verifies(kind, robot_id, sequence, tag, body):
+        if not self.key.verifies(kind, robot_id, sequence, tag, body, self.legacy):
             return WRONG_TAG
         return self._in_order(kind, robot_id, sequence, operator, now_us)
 

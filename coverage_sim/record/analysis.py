@@ -375,7 +375,7 @@ def read_densities(path: Path, scenario: Scenario, check: SampleCheck
     """
     store = coverage_typestore()
     config = scenario.agent(0)
-    verifier = Verifier(check.key) if check.key is not None else None
+    verifier = Verifier(check.key, legacy=True) if check.key is not None else None
     received: list[ReceivedDensity] = []
     clock = -math.inf
     messages, _, _ = timed_bag_messages(path, {DENSITY_TOPIC, '/clock'})
@@ -543,13 +543,13 @@ class SampleCheck:
             kind, decode, body_of = tagged
             m = decode(raw)
             ok = m is not None and any(
-                key.verifies(kind, robot, seq, tag, body_of(m))
+                key.verifies(kind, robot, seq, tag, body_of(m), legacy=True)
                 for seq, tag in self.tags.get((kind, robot, m.sec, m.nanosec), ()))
         else:   # wheel torques carry their own tag
             t = decode_wheel_torques(raw)
             ok = t is not None and key.verifies(
                 TORQUES, robot, t.sequence, t.tag,
-                torques_body(t.sec, t.nanosec, t.frame_id, t.right, t.left))
+                torques_body(t.sec, t.nanosec, t.frame_id, t.right, t.left), legacy=True)
         if not ok:
             self.reject(topic, 'no valid tag')
         return ok
@@ -559,7 +559,7 @@ class SampleCheck:
         as the recorder's readers did: a robot's first state must be signed after it.
         """
         if self.verifier is None and self.key is not None:
-            self.verifier = Verifier(self.key, start_us=now_us)
+            self.verifier = Verifier(self.key, start_us=now_us, legacy=True)   # old bags too
 
     def agent_state(self, raw: bytes, now_us: int) -> bool:
         """Check one recorded AgentState as an agent checks it (recorded at ``now_us``, the
