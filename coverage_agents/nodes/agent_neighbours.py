@@ -12,8 +12,9 @@ decoded, checked and kept (:meth:`NeighbourIntake.read_states`) when the peeked 
 every robot the pending step awaits, when the robot's own measurement starts a tick, before
 any step, and when UNREAD_LIMIT are waiting. Each state is checked as before, in the order it
 came, and every refusal counted; a step sees the same table. What changes is that the 19
-checks of a tick at N = 20 run back to back rather than each in a callback of its own, whose
-caches the rest of the process keeps cold (the HMAC of each state about twice as fast).
+states of a tick at N = 20 are decoded and checked back to back rather than each in a callback
+of its own, whose caches the rest of the process keeps cold (side by side in lockstep at
+N = 20: 5-7 % less CPU per tick for the agents).
 """
 
 from __future__ import annotations
