@@ -309,16 +309,21 @@ class AgentCore:
         """The first part of a step: the neighbours it uses (of the :func:`admissible`
         states) and its Voronoi cell (of the neighbours that are no obstacle only).
         """
-        cfg = self.config
         neighbours = self._in_range(own, admitted)
+        return neighbours, self._voronoi(own, neighbours)
+
+    def _voronoi(self, own: RobotState, neighbours: Sequence[RobotState]) -> Cell:
+        """The Voronoi cell of ``own`` among the ``neighbours`` that are no obstacle (phantoms
+        and silent robots are avoided only: no generators of the cells).
+        """
+        cfg = self.config
         generators = neighbours
-        if any(s.obstacle for s in neighbours):     # phantoms, silent robots: avoided only
+        if any(s.obstacle for s in neighbours):
             generators = [s for s in neighbours if not s.obstacle]
-        cell = voronoi_cell((own.x, own.y), [(s.x, s.y) for s in generators], cfg.domain,
+        return voronoi_cell((own.x, own.y), [(s.x, s.y) for s in generators], cfg.domain,
                             robot_id=own.robot_id,
                             neighbour_ids=[s.robot_id for s in generators],
                             known_range=cfg.comm_range)
-        return neighbours, cell
 
     def _finish(self, own: RobotState, neighbours: list[RobotState], cell: Cell,
                 moments: CellMoments, dt: float | None, spent: float) -> StepResult:
@@ -428,13 +433,9 @@ class AgentCore:
         if not self._update.moving and \
                 math.hypot(target[0] - own.x, target[1] - own.y) < FEEDFORWARD_MIN_ERROR:
             return target
-        used = [s for s in neighbours if not s.obstacle]
         ahead = self._update.at(self._time + period)
-        generators = [_moved(s, period) for s in used]
-        moved = _moved(own, period)
-        cell = voronoi_cell((moved.x, moved.y), [(g.x, g.y) for g in generators], cfg.domain,
-                            robot_id=own.robot_id, neighbour_ids=[g.robot_id for g in generators],
-                            known_range=cfg.comm_range)
+        cell = self._voronoi(_moved(own, period),
+                             [_moved(s, period) for s in neighbours if not s.obstacle])
         later = cell_moments(cell.polygon, cell.generator, ahead, cfg.integration_method,
                              cfg.grid_resolution)
         if later.centroid is None or later.mass <= 0.0:
