@@ -356,8 +356,8 @@ class Verifier:
                    _STATE_TAIL.pack(m.tick, m.x, m.y, m.theta, m.v, m.w, m.radius,
                                     m.impersonated))
         if not hmac.compare_digest(mac.digest(), tag) and not (
-                self.legacy and key.verifies(STATE, robot_id, sequence, tag,
-                                             state_body_of(m), legacy=True)):
+                self.legacy and hmac.compare_digest(
+                    key.legacy_tag(STATE, robot_id, sequence, state_body_of(m)), tag)):
             return WRONG_TAG
         return self._in_order(STATE, robot_id, sequence, False, now_us)
 

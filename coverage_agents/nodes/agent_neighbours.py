@@ -80,7 +80,9 @@ class NeighbourIntake:
         self.impersonations = 0
         self.impersonated_at = -math.inf   # stamp of the newest state impersonating this robot
         self.unread: list[bytes] = []   # states as received, in their order (read_states)
-        self.peeked: set[int] = set()   # awaited robots with an unread state of the tick
+        # Awaited robots with an unread state of the pending tick: emptied with the unread
+        # states (read_states), before any new tick is pended (take_measurement reads first).
+        self.peeked: set[int] = set()
         self.reading = False            # read_states is running: no step in between
 
     def on_state_data(self, data: bytes) -> None:

@@ -60,7 +60,6 @@ class Stepper:
         """
         self.pending = (own, tick, time.monotonic() + self.neighbour_wait(now), interval)
         self.awaiting = None
-        self.peeked.clear()
         self.try_step()
 
     def brake_now(self, own: RobotState, tick: int, reason: str, interval: float) -> None:
