@@ -343,12 +343,10 @@ def test_a_run_on_one_host_keeps_its_udp_only_profile_unless_the_user_names_one(
     assert run_environment(1)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
 
 
-def test_every_run_s_writers_heartbeat_every_half_second(monkeypatch, tmp_path):
+def test_every_run_s_writers_heartbeat_every_tenth_of_a_second(monkeypatch, tmp_path):
     # With Fast DDS' 3 s HEARTBEAT period the simulator's wait for its readers to
-    # acknowledge its last tick took up to 3 s in every run, and a lost state would be repaired
-    # only after the lockstep neighbour wait (1 s); at 0.1 s the heartbeats cost every role
-    # 17-20 % more CPU per tick. With its 3 s announcements, the simulator often waited 1-2 s
-    # to discover the runner's node.
+    # acknowledge its last tick took up to 3 s in every run; with its 3 s announcements, the
+    # simulator often waited 1-2 s to discover the runner's node.
     from coverage_sim.tools.hosts import LOCALHOST_PROFILE, writer_element
     from coverage_sim.tools.run_setup import MANY_PROFILE, run_environment
     for key in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
@@ -361,7 +359,7 @@ def test_every_run_s_writers_heartbeat_every_half_second(monkeypatch, tmp_path):
     period = ET.fromstring(writer_element()).find('times/heartbeatPeriod')
     assert period is not None
     assert (int(period.findtext('sec', '')), int(period.findtext('nanosec', ''))) == \
-        (0, 500_000_000)
+        (0, 100_000_000)
     assert writer_element() in MANY_PROFILE.read_text()
     # A starting participant announces itself for 6 s, while the run's processes start.
     ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}

@@ -20,15 +20,11 @@
   of it only at its next 3 s announcement: the simulator waited 1.2-2.4 s for it in 7 of 12
   runs (5 and 20 robots); 0.04-0.74 s with this. The burst costs nothing once it is over.
 
-  Reliable writers send a HEARTBEAT every 0.5 s while a reader has not acknowledged a sample
+  Reliable writers send a HEARTBEAT every 0.1 s while a reader has not acknowledged a sample
   (Fast DDS' default is 3 s). A reader acknowledges what it got in answer to a HEARTBEAT, so
   with the default a writer's wait for its readers' acknowledgements (the simulator's, after
   its last tick) took up to 3 s; a sample lost in transit is repaired as late. A writer whose
-  samples are all acknowledged sends no periodic HEARTBEAT. 0.5 s is half the neighbour wait of
-  a lockstep tick (1 s): a lost state is repaired before its readers give its robot up. The
-  period is most of the CPU a run's traffic costs: at 0.1 s every role spent 17-20 % more CPU
-  per tick than at 0.5 s, at 0.25 s 8-10 % more, and the default 3 s saved 6 % more than 0.5 s
-  (lockstep s3_bimodal N = 20, two runs side by side, 2 pairs each). localhost_many.xml and the host
+  samples are all acknowledged sends no periodic HEARTBEAT. localhost_many.xml and the host
   profiles of a multi-host run (coverage_sim/tools/hosts.py) carry the same <data_writer> element.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -73,7 +69,7 @@
       <times>
         <heartbeatPeriod>
           <sec>0</sec>
-          <nanosec>500000000</nanosec>
+          <nanosec>100000000</nanosec>
         </heartbeatPeriod>
       </times>
     </data_writer>

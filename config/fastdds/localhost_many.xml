@@ -41,12 +41,12 @@
         </builtin>
       </rtps>
     </participant>
-    <!-- as in localhost.xml: a HEARTBEAT every 0.5 s while a sample is unacknowledged -->
+    <!-- as in localhost.xml: a HEARTBEAT every 0.1 s while a sample is unacknowledged -->
     <data_writer profile_name="coverage_writer" is_default_profile="true">
       <times>
         <heartbeatPeriod>
           <sec>0</sec>
-          <nanosec>500000000</nanosec>
+          <nanosec>100000000</nanosec>
         </heartbeatPeriod>
       </times>
     </data_writer>

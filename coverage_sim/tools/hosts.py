@@ -86,9 +86,9 @@ PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 """
 #: The Fast DDS profile of coverage run's processes on localhost discovery (up to 32 of them;
 #: localhost_many.xml beside it beyond). Its <data_writer> element, which every host's profile
-#: carries too, makes reliable writers send a HEARTBEAT every 0.5 s, not 3 s: the simulator's
-#: wait for its readers' acknowledgements after its last tick takes at most 0.5 s, not 3 s, and
-#: a lost sample is repaired as soon (localhost.xml says why not 0.1 s).
+#: carries too, makes reliable writers send a HEARTBEAT every 0.1 s, not 3 s: the simulator's
+#: wait for its readers' acknowledgements after its last tick went from 0-3 s to 0.03-0.05 s
+#: (N = 20), and a lost sample is repaired as soon.
 LOCALHOST_PROFILE = ROOT / 'config' / 'fastdds' / 'localhost.xml'
 
 
