@@ -205,10 +205,10 @@ def test_a_density_is_not_sent_with_the_system_time_where_a_clock_is_silent(tmp_
 
 def test_without_a_clock_on_the_graph_a_density_is_stamped_with_the_system_time(tmp_path):
     # A real robot's swarm has no /clock: the sender takes the system time, but only once the
-    # graph has stayed the same for DISCOVERY_QUIET (a loaded machine had shown it 6 of 22
+    # graph has stayed the same for DISCOVERY_PERIOD (a loaded machine had shown it 6 of 22
     # readers and not yet the simulator after a second, and the density went out with the
     # system time, 60 s ahead of every agent's sim clock).
-    from coverage_sim.tools.density_cli import DISCOVERY_QUIET
+    from coverage_agents.nodes.ros_common import DISCOVERY_PERIOD
     domain = private_domain()
     density = tmp_path / 'bimodal.yaml'
     density.write_text(BIMODAL + '\n')
@@ -222,4 +222,4 @@ def test_without_a_clock_on_the_graph_a_density_is_stamped_with_the_system_time(
     stamp, now = map(float, re.search(r'stamp ([\d.]+) s \(system time ([\d.]+) s\)',
                                       sent.stdout).groups())
     assert stamp - now == pytest.approx(1.0, abs=1e-6)
-    assert started < now < started + took and took >= DISCOVERY_QUIET
+    assert started < now < started + took and took >= DISCOVERY_PERIOD

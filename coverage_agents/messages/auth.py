@@ -11,18 +11,18 @@ digest of TAG_BYTES bytes
 
     BLAKE2b-128(key = secret; kind || robot id (u32) || sequence (u64) || canonical body)
 
-Keyed BLAKE2b is a MAC in itself (no HMAC construction is needed around it) and costs one
-hash where HMAC-SHA256, which MAVLink uses, costs two and twice the Python calls: 1.9 us a tag
-instead of 3.4, at 20 checks an agent makes a tick. Bags recorded with the HMAC-SHA256 tags of the
-first version (the first TAG_BYTES bytes of HMAC-SHA256(secret, the same bytes)) are still
-read: the analysis of a bag verifies with ``legacy=True`` (:meth:`TeamKey.verifies`); live
-receivers take only BLAKE2b tags.
-
 where ``kind`` names the message type (and the version of its canonical form) and the
 canonical body packs the message's fields little-endian, without alignment padding, strings
 as a u32 byte count and their UTF-8 bytes (no NUL): the tag covers what the message says,
 not how DDS framed it (a big-endian sender, or one whose serializer leaves the CDR padding
 uninitialised, signs the same bytes).
+
+Keyed BLAKE2b is a MAC in itself (no HMAC construction is needed around it) and costs one
+hash where HMAC-SHA256, which MAVLink uses, costs two and twice the Python calls: 1.9 us a tag
+instead of 3.4, at 20 checks an agent makes a tick. Bags recorded with the HMAC-SHA256 tags
+of the first version (the first TAG_BYTES bytes of HMAC-SHA256(secret, the same bytes)) are still
+read: the analysis of a bag verifies with ``legacy=True`` (:meth:`TeamKey.verifies`); live
+receivers take only BLAKE2b tags.
 
 A receiver rejects (:class:`Verifier`) a message that is unsigned, whose tag does not
 verify, whose robot is outside the key's team, whose sequence is further than
@@ -61,9 +61,9 @@ from coverage_agents.messages.wire import (
     encode_wheel_torques,
 )
 
-#: Bytes of the team's secret (HMAC-SHA256's block is 64; 32 is its output size).
+#: Bytes of the secret of a key file (a BLAKE2b key has at most 64; a TeamKey takes 16-64).
 KEY_BYTES = 32
-#: Bytes of a tag: HMAC-SHA256 truncated to 128 bits (MAVLink 2 keeps 48).
+#: Bytes of a tag: a BLAKE2b digest of 128 bits (MAVLink 2 keeps 48 of HMAC-SHA256's).
 TAG_BYTES = 16
 ZERO_TAG = bytes(TAG_BYTES)
 #: A sequence more than this [us] behind or ahead of the receiver's wall clock is rejected:

@@ -32,6 +32,11 @@ DENSITY_TOPIC = '/coverage/density'
 ODOMETRY_TAGS_TOPIC = '/coverage/odometry_tags'
 #: The recorder says it has discovered every publisher it records (latched std_msgs/String).
 RECORDER_READY_TOPIC = '/coverage/recorder_ready'
+#: Wall seconds a new participant takes to have learnt of every other one: they announce
+#: themselves every 3 s (Fast DDS' default period), and half a period more for a loaded
+#: machine. A node that decides by what the graph does not show (no other simulator, no
+#: /clock) looks at least this long.
+DISCOVERY_PERIOD = 3.5
 #: Wall seconds one spin_once of a node's loop waits at most for an event.
 SPIN_TIMEOUT = 0.5
 #: Wall seconds a node that ends by itself waits for its readers to acknowledge its last data.

@@ -32,13 +32,6 @@ from coverage_agents.core.density_schedule import (
 )
 from coverage_sim.world.scenario import ScenarioError, apply_override, load_scenario
 
-#: Wall seconds the graph must stay the same (the readers of the density, the publishers of
-#: /clock, the nodes) with no publisher of /clock in it before the system time is taken as the
-#: clock (a real robot): a new participant discovers the others as they announce themselves,
-#: every 3 s in Fast DDS, and on a machine loaded by 20 agent processes it had seen 6 of 22
-#: readers and not yet the simulator after a second. With a publisher of /clock, its sample
-#: is waited for until the timeout (a loaded machine may take seconds to deliver it).
-DISCOVERY_QUIET = 3.5
 #: [s] Default lead of the stamp over the swarm's clock (--in): every agent has the density
 #: before it takes effect, and they all switch at the same tick.
 DEFAULT_LEAD = 1.0
@@ -149,7 +142,7 @@ def _readers_matched(node: Any, pub: Any, clock: list[float], args: argparse.Nam
     """
     import rclpy
 
-    from coverage_agents.nodes.ros_common import CLOCK_TOPIC, DENSITY_TOPIC
+    from coverage_agents.nodes.ros_common import CLOCK_TOPIC, DENSITY_TOPIC, DISCOVERY_PERIOD
 
     def wanted() -> int:
         # Readers the graph shows (other nodes': this node has none of the topic).
@@ -166,7 +159,12 @@ def _readers_matched(node: Any, pub: Any, clock: list[float], args: argparse.Nam
             since = math.inf
         elif since == math.inf:
             since = now_wall
-        clock_known = bool(clock) or (now_wall - quiet >= DISCOVERY_QUIET and seen[1] == 0)
+        # The system time is taken as the clock (a real robot's swarm) only once the graph
+        # (the readers of the density, the publishers of /clock, the nodes) has stayed the
+        # same without a /clock publisher for DISCOVERY_PERIOD: on a machine loaded by 20
+        # agent processes it had shown 6 of 22 readers and no simulator after a second. With
+        # a publisher of /clock its sample is waited for until the deadline.
+        clock_known = bool(clock) or (now_wall - quiet >= DISCOVERY_PERIOD and seen[1] == 0)
         if now_wall - since >= SETTLE and clock_known:
             break
         rclpy.spin_once(node, timeout_sec=0.05)

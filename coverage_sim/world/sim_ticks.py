@@ -21,6 +21,7 @@ from coverage_agents.core.config import command_topic
 from coverage_agents.nodes.ros_common import (
     AGENT_STATES_TOPIC,
     CLOCK_TOPIC,
+    DISCOVERY_PERIOD,
     LATCHED,
     RECORDER_READY_TOPIC,
     SIM_STATUS_TOPIC,
@@ -34,12 +35,6 @@ EXIT_NO_ROBOTS = 4
 EXIT_ANOTHER_SIMULATOR = 5
 #: [s] wall clock between the warnings of a start held by another simulator.
 ANOTHER_SIMULATOR_WARNING_PERIOD = 5.0
-#: [s] wall clock from this node's start before tick 0 may go out: a new participant learns
-#: of the others as they announce themselves (every 3 s in Fast DDS), and on a loaded machine
-#: a second run's simulator had its own agents matched, had not yet seen the first run's
-#: /clock publisher, and started (fresh clone 90): another simulator is looked for for at
-#: least one announcement period.
-DISCOVERY_WINDOW = 3.5
 
 
 class TickLoop:
@@ -120,7 +115,10 @@ class TickLoop:
             self.connected_at = now
             self.get_logger().info('every agent is connected')
         if self.connected_at is not None and now - self.connected_at >= self.settle_time and \
-                now - self.start_wall >= DISCOVERY_WINDOW:
+                now - self.start_wall >= DISCOVERY_PERIOD:
+            # Another simulator is looked for for at least DISCOVERY_PERIOD: on a loaded
+            # machine a second run's simulator had its own agents matched, had not yet seen
+            # the first run's /clock publisher, and started.
             self.started = True
         elif now - self.start_wall > self.startup_timeout:
             self.get_logger().warning('not every agent connected; starting anyway')

@@ -32,8 +32,9 @@ bool impersonated
 
 # Authentication (docs/security.md). sequence: this robot's message counter, strictly
 # increasing over its life and across restarts (the microseconds of its wall clock since the
-# Unix epoch, or one more than its previous message's). tag: the first 16 bytes of
-# HMAC-SHA256 with the team's key over the canonical bytes of every field above and the
-# sequence (coverage_agents/messages/auth.py). Both zero when the sender does not sign.
+# Unix epoch, or one more than its previous message's). tag: the 16-byte BLAKE2b keyed with
+# the team's key of the canonical bytes of every field above and the sequence
+# (coverage_agents/messages/auth.py; bags of the first version carry the first 16 bytes of
+# HMAC-SHA256 instead, which the analysis still reads). Both zero when the sender does not sign.
 uint64 sequence
 uint8[16] tag

@@ -31,8 +31,8 @@ GaussianComponent[] components
 # Authentication (docs/security.md): the operator's signature, so that no node without the
 # team's key moves the swarm. sequence: the sender's counter, strictly increasing (its wall
 # clock in microseconds since the Unix epoch, or one more than its previous message's). tag:
-# the first 16 bytes of HMAC-SHA256 under the team's key over the canonical bytes of every
-# field above and the sequence, signed for the operator id 4294967295
+# the 16-byte BLAKE2b keyed with the team's key of the canonical bytes of every field above
+# and the sequence, signed for the operator id 4294967295
 # (coverage_agents/messages/auth.py). Both zero when the sender does not sign: a swarm with
 # authentication then rejects it ("unsigned").
 uint64 sequence

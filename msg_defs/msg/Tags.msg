@@ -12,7 +12,7 @@ std_msgs/Header header
 uint64 sequence
 
 # The robots whose message each tag is for, and their tags, 16 bytes each in the order of
-# robot_ids: the first 16 bytes of HMAC-SHA256 with the team's key over the canonical bytes
-# of that robot's message, its id and the sequence (coverage_agents/messages/auth.py).
+# robot_ids: the 16-byte BLAKE2b keyed with the team's key of the canonical bytes of that
+# robot's message, its id and the sequence (coverage_agents/messages/auth.py).
 uint32[] robot_ids
 uint8[] tags
