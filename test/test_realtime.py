@@ -242,6 +242,26 @@ def test_a_robots_own_echoes_are_no_duplicate_but_an_impostor_is(tmp_path, per_p
     assert any(m.robot_id == 1 and m.impersonated and m.sequence for m in states)
 
 
+def test_a_containers_agents_step_together_on_the_measurements_of_a_tick(tmp_path):
+    """In real time a container takes the steps of the agents whose measurements of a tick
+    came together in one step_together (their cells integrated in one pass): 5 robots in one
+    process, every tick's 5 odometries published one after the other by the simulator.
+    """
+    out = tmp_path / 'batched'
+    run = coverage(['run', S1, '--out', str(out), *RT, '--duration', '4',
+                    '--robots-per-process', '5'], private_domain(), 240)
+    assert run.returncode == 0, run.stdout + run.stderr
+    log = (out / 'logs' / 'agents_0-4.log').read_text()
+    found = re.search(r'real time: (\d+) steps taken in (\d+) batches', log)
+    assert found, log
+    steps, batches = map(int, found.groups())
+    summary = json.loads((out / 'summary.json').read_text())
+    # every robot answered (nearly) every tick, most of a tick's steps in one batch
+    assert steps >= 5 * 0.8 * summary['ticks'], (steps, summary['ticks'])
+    assert steps / batches > 2.0, (steps, batches)
+    assert summary['collisions'] == 0 and math.isfinite(summary['mse_final'])
+
+
 def state_readers(graph: GraphNode) -> dict[str, str]:
     """Node namespace/name -> reliability of its reader of /coverage/agent_states."""
     return {f'{i.node_namespace.rstrip("/")}/{i.node_name}': i.qos_profile.reliability.name

@@ -17,6 +17,8 @@ from __future__ import annotations
 import sys
 
 from coverage_msgs.msg import AgentState, Tags
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -25,6 +27,7 @@ from coverage_agents.core.validation import received_state_problem
 from coverage_agents.messages.auth import Verifier
 from coverage_agents.messages.wire import decode_agent_state, decode_clock, decode_tags
 from coverage_agents.nodes.agent_node import AUTH, CoverageAgent, neighbour_state, verify_state
+from coverage_agents.nodes.agent_step import Stepper
 from coverage_agents.nodes.density_intake import DensityIntake
 from coverage_agents.nodes.ros_common import (
     AGENT_STATES_TOPIC,
@@ -40,6 +43,11 @@ from coverage_agents.nodes.ros_common import (
     robot_name,
     run_node,
 )
+
+#: [s] Real time: wall time the container waits, after an agent's step is due, for more of
+#: its agents' to take them together (the driver publishes a tick's measurements within
+#: about a millisecond; a command is due within a period, 50 ms).
+BATCH_WINDOW = 0.003
 
 
 class AgentContainer(Node):
@@ -82,6 +90,18 @@ class AgentContainer(Node):
             self.create_subscription(Tags, ODOMETRY_TAGS_TOPIC, self.on_odometry_tags, RELIABLE,
                                      raw=True)
         self.density_intake = DensityIntake(self, self.agents, self.verifier)
+        # Real time: the steps of the agents whose measurements of a tick come together (the
+        # driver publishes them one after the other) are taken together, their cells
+        # integrated in one pass (10 cells: 1.1 ms instead of 5.3), after BATCH_WINDOW or once
+        # every hosted agent's is due.
+        self.deferred: list[CoverageAgent] = []
+        self.batch_timer = self.create_timer(BATCH_WINDOW, self.flush,
+                                             clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        self.batch_timer.cancel()
+        self.batch_armed = False
+        self.batches = self.batched_steps = 0
+        for agent in self.agents:
+            agent.batch = self
         self.get_logger().info(f'hosting robots {list(ids)}' +
                                ('' if self.shared else ' (each checks every state itself)'))
 
@@ -135,6 +155,38 @@ class AgentContainer(Node):
         if due:
             self.step_together(due)
         return None
+
+    def defer(self, agent: Stepper) -> None:
+        """A hosted agent's real-time step is due: taken with the others due at the end of
+        the batch window, or now when every hosted agent's is due.
+        """
+        if agent not in self.deferred and isinstance(agent, CoverageAgent):
+            self.deferred.append(agent)
+        if len(self.deferred) == len(self.agents):
+            return self.flush()
+        if not self.batch_armed:
+            self.batch_timer.reset()
+            self.batch_armed = True
+        return None
+
+    def flush(self) -> None:
+        """Take every deferred step now, together."""
+        if self.batch_armed:
+            self.batch_timer.cancel()
+            self.batch_armed = False
+        due, self.deferred = self.deferred, []
+        if due:
+            self.batches += 1
+            self.batched_steps += len(due)
+            self.step_together(due)
+
+    def destroy_node(self) -> None:
+        """Say how the real-time steps were batched, then destroy the node."""
+        if self.batches:
+            self.get_logger().info(f'real time: {self.batched_steps} steps taken in '
+                                   f'{self.batches} batches '
+                                   f'({self.batched_steps / self.batches:.2f} a batch)')
+        super().destroy_node()
 
     def step_together(self, agents: list[CoverageAgent]) -> None:
         """The due steps of ``agents`` (the last awaited state of their tick just came), in

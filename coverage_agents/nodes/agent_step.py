@@ -5,18 +5,31 @@ tick, the step of the core, and the command and CoverageStatus it publishes.
 mixin of the node). A measurement that starts a control tick pends its step
 (:meth:`Stepper.start_step`); each neighbour state kept for that tick is :meth:`Stepper.heard`;
 the last one awaited, or the deadline, takes the step. The agent container takes the due
-steps of its agents together (:meth:`Stepper.take_step`, :meth:`Stepper.finish_step`).
+steps of its agents together (:meth:`Stepper.take_step`, :meth:`Stepper.finish_step`): in
+lockstep those the last awaited state completes, in real time those whose measurements came
+within a few milliseconds of each other (:class:`StepBatch`).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from typing import Protocol
 
 from coverage_agents.core.agent_core import StepJob, StepResult
 from coverage_agents.core.neighbours import IMPLAUSIBLE
 from coverage_agents.core.state import RobotState
 from coverage_agents.nodes.rejections import AUTH
+
+
+class StepBatch(Protocol):
+    """Who takes an agent's due real-time steps together with others' (a container)."""
+
+    def defer(self, agent: Stepper) -> None:
+        """``agent``'s step is due: take it, with the others due, soon."""
+
+    def flush(self) -> None:
+        """Take every step deferred so far, now."""
 
 
 class Stepper:
@@ -31,6 +44,9 @@ class Stepper:
         self.state_after_step: bytes | None = None   # serialized (coverage_agents.messages.wire)
         self.awaiting: set[int] | None = None   # robots still awaited for the pending tick
         self.team_heard = False   # real time: every expected robot heard (or given up on)
+        # Real time in a container: the container that steps this agent's due steps together
+        # with its other agents' (AgentContainer.defer); None: this agent steps alone.
+        self.batch: StepBatch | None = None
 
     def broadcast_state(self, own: RobotState, now: float, tick: int) -> None:
         """Broadcast the state of the tick stepped at ``now`` when it is due (every tick, or
@@ -58,8 +74,13 @@ class Stepper:
         """Pend the step of the tick stepped at ``now``: it waits for the neighbours' states
         of the tick (:meth:`neighbour_wait`), or goes at once when none is awaited.
         """
+        batch = self.batch if self.neighbour_timeout == 0.0 else None
+        if batch is not None and self.pending is not None:
+            batch.flush()   # a backlog: the step of its earlier measurement goes first
         self.pending = (own, tick, time.monotonic() + self.neighbour_wait(now), interval)
         self.awaiting = None
+        if batch is not None:
+            return batch.defer(self)
         self.try_step()
 
     def brake_now(self, own: RobotState, tick: int, reason: str, interval: float) -> None:
