@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from coverage_agents.messages.ros_math import observed_yaw
-from coverage_sim.record.analysis import read_bag
+from coverage_agents.messages.wire import decode_odometry
+from coverage_sim.record.analysis import bag_messages, read_bag
 from coverage_sim.world.reference import simulate
 from coverage_sim.world.scenario import load_scenario
 from ros_helpers import ROOT, coverage_run
@@ -51,3 +52,22 @@ def test_a_lockstep_run_with_noisy_late_lost_measurements_equals_the_reference(t
     # every robot answered every tick from the first measurement on (one tick late)
     assert summary['messages']['/robot_0/wheel_torques']['missing'] == 0
     assert summary['collisions'] == ref.collisions == 0
+
+
+def test_a_real_time_run_whose_last_measurements_were_lost_ends_at_once(tmp_path):
+    """In real time a robot does not step on a measurement its sensor lost, so the last tick
+    may go unanswered: the runner takes an answer to one of the last ticks, names no robot
+    silent, and does not wait out its timeout for them.
+    """
+    out, summary = coverage_run(tmp_path, 'rt', S3, '--mode', 'realtime', '--seed', '2',
+                                '--set', 'sensing.dropout=0.3', '--set', 'sensing.latency=0.05',
+                                '--set', 'sensing.seed=16',
+                                '--set', 'robots.count=4', '--duration', '3', '--no-markers')
+    newest = {}
+    for i in range(4):
+        stamps = [decode_odometry(raw).stamp
+                  for _, _, raw in bag_messages(out / 'bag', {f'/robot_{i}/odom'})[0]]
+        newest[i] = max(stamps)
+    # the case: some robot's last measurement was lost (seeded: the same every run)
+    assert min(newest.values()) < max(newest.values()), newest
+    assert summary['silent_at_end'] == []

@@ -48,6 +48,11 @@ RECORDER_CLOSE_TIMEOUT = 120.0
 WARMUP_S = 1.0
 #: Wall seconds to wait after the last tick for every live agent's answer to it.
 FINAL_ANSWER_TIMEOUT = 10.0
+#: [s] Real time: an agent has answered the end when its newest status is at most this much
+#: older than the last tick. A robot does not step on a measurement its sensor lost, so with
+#: sensing dropouts the last tick often goes unanswered; waiting for it held every such run
+#: FINAL_ANSWER_TIMEOUT longer and named robots that had not fallen silent.
+FINAL_ANSWER_SLACK_S = 0.25
 #: A real-time run whose share of commands within one period (from START_UP_S on) is below
 #: this says that the machine did not keep up.
 KEPT_UP = 0.95
@@ -293,16 +298,20 @@ class Session:
 
     def wait_for_last_answers(self) -> None:
         """Every live agent answers the last tick before anyone is stopped, so the bag holds
-        each robot's answer to every tick; then the progress line of the end.
+        each robot's answer to every tick (in real time: to one of the ticks of the last
+        FINAL_ANSWER_SLACK_S); then the progress line of the end.
         """
         assert self.watcher is not None
         sim = self.watcher.sim
         last = int(sim.get('tick', -1))
+        if self.mode == 'realtime':
+            last -= round(FINAL_ANSWER_SLACK_S * self.scenario.control_rate)
         live = set(range(self.scenario.n_robots)) - set(self.dropped) - \
             {int(i) for i in sim.get('dropped', [])}
         self.silent = self.watcher.wait_for_answers(last, live, FINAL_ANSWER_TIMEOUT)
         if self.silent:
-            print(f'[coverage] robot(s) {sorted(self.silent)} did not answer tick {last} '
+            later = ' or a later one' if self.mode == 'realtime' else ''
+            print(f'[coverage] robot(s) {sorted(self.silent)} did not answer tick {last}{later} '
                   f'within {FINAL_ANSWER_TIMEOUT:.0f} s', file=sys.stderr)
         self.watcher.draw(last=True)
 
