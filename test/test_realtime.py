@@ -33,6 +33,7 @@ from ros_helpers import (
     ROOT,
     GraphNode,
     coverage,
+    coverage_run,
     executable,
     private_domain,
     ros_env,
@@ -260,6 +261,30 @@ def test_a_containers_agents_step_together_on_the_measurements_of_a_tick(tmp_pat
     assert steps >= 5 * 0.8 * summary['ticks'], (steps, summary['ticks'])
     assert steps / batches > 2.0, (steps, batches)
     assert summary['collisions'] == 0 and math.isfinite(summary['mse_final'])
+
+
+def test_real_time_statuses_go_out_every_status_period_and_at_once_on_news(tmp_path):
+    """In real time an agent's CoverageStatus goes out every status_period of sim time (0.2 s
+    with coverage run) instead of every tick; an agent given a status_period in lockstep,
+    where the runner waits for every tick's, refuses to start.
+    """
+    out, summary = coverage_run(tmp_path, 'rt', S1, *RT, '--duration', '4')
+    stamps: dict[int, list[float]] = {}
+    for _, _, raw in bag_messages(out / 'bag', {'/coverage/status'})[0]:
+        status = decode_status(raw)
+        stamps.setdefault(status.robot_id, []).append(status.stamp)
+    assert sorted(stamps) == list(range(5))
+    for robot, times in stamps.items():
+        gaps = np.diff(sorted(times))
+        # about 4 s / 0.2 s of them, not one per tick (80); no two within a tick but news
+        assert 10 <= len(times) <= 40, (robot, len(times))
+        assert float(np.median(gaps)) == pytest.approx(0.2, abs=0.03), (robot, gaps)
+    assert summary['silent_at_end'] == []
+    bad = subprocess.run([str(executable('agent')), '--ros-args', '-p', 'status_period:=0.2',
+                          '-p', 'neighbour_timeout:=1.0', *NO_AUTH], env=ros_env(private_domain()),
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2
+    assert 'status_period' in bad.stderr and 'lockstep' in bad.stderr
 
 
 def state_readers(graph: GraphNode) -> dict[str, str]:

@@ -56,6 +56,11 @@ EXTRA_PARAMETERS = {
                                                'expected robots (used when neighbour_timeout '
                                                '> 0): discovery may still be matching.'),
     'odom_timeout': (10.0, 'Wall seconds without odometry after which the agent exits (3).'),
+    'status_period': (0.0, 'Real time: seconds of sim time between two CoverageStatus of the '
+                           'agent, which also goes out at once when what it counts or says '
+                           'beyond its step changes (braking, density, rejections, '
+                           'impersonations, suspects, writers, neighbours); 0: every tick '
+                           '(lockstep always).'),
     'state_drop_probability': (0.0, 'Fault injection: fraction of received neighbour states '
                                     'dropped at random, in [0, 1).'),
     'state_delay': (0.0, 'Fault injection: wall seconds a received neighbour state is held '
@@ -121,6 +126,14 @@ class AgentSetup:
                              'state of every tick')
         self.first_tick_timeout = max(float(extra['first_tick_timeout']), self.neighbour_timeout)
         self.odom_timeout = float(extra['odom_timeout'])
+        self.status_period = float(extra['status_period'])
+        if not (math.isfinite(self.status_period) and self.status_period >= 0.0):
+            raise ValueError(f'status_period must be a number of seconds >= 0, got '
+                             f'{self.status_period}')
+        if self.status_period > 0.0 and self.neighbour_timeout > 0:
+            raise ValueError('status_period: a lockstep agent answers every tick with its '
+                             'status (neighbour_timeout > 0: the runner waits for them); only '
+                             'real time (neighbour_timeout 0) may send fewer')
 
     def read_fault_injection(self, extra: dict[str, Any]) -> None:
         """Set the fraction of neighbour states dropped and their delay, both checked."""

@@ -47,6 +47,8 @@ class Stepper:
         # Real time in a container: the container that steps this agent's due steps together
         # with its other agents' (AgentContainer.defer); None: this agent steps alone.
         self.batch: StepBatch | None = None
+        # The sim time and what was notable (status_notable) of the last status sent.
+        self.status_sent: tuple[float, tuple[object, ...]] | None = None
 
     def broadcast_state(self, own: RobotState, now: float, tick: int) -> None:
         """Broadcast the state of the tick stepped at ``now`` when it is due (every tick, or
@@ -224,6 +226,31 @@ class Stepper:
         if self.state_after_step is not None:
             self.state_pub.publish(self.state_after_step)
             self.state_after_step = None
+        self.publish_status(own, tick, result, interval)
+
+    def status_notable(self, result: StepResult) -> tuple[object, ...]:
+        """What a status says beyond its step: when any of it changes, the status goes out at
+        once whatever ``status_period`` says.
+        """
+        return (result.braking, result.neighbour_count, result.cell.exact, self.rejected,
+                self.rejected_by_kind[AUTH], self.rejected_by_kind[IMPLAUSIBLE],
+                self.core.density_update.stamp, self.core.densities.changes,
+                self.impersonations, self.table.suspects() if self.table.evidence else (),
+                self.odometry_writers)
+
+    def publish_status(self, own: RobotState, tick: int, result: StepResult,
+                       interval: float) -> None:
+        """Send the CoverageStatus of a step: every tick, or in real time with a
+        ``status_period`` when that much sim time has passed since the last one or what it
+        says beyond the step changed (:meth:`status_notable`).
+        """
+        if self.status_period > 0.0:
+            notable = self.status_notable(result)
+            last = self.status_sent
+            if last is not None and notable == last[1] and \
+                    own.stamp - last[0] < self.status_period - 1e-9:
+                return
+            self.status_sent = (own.stamp, notable)
         ages = [own.stamp - s.stamp for s in self.table.states.values()
                 if own.stamp - s.stamp <= self.config.staleness and
                 s.robot_id != self.robot_id]

@@ -48,6 +48,11 @@ REALTIME_BROADCAST_HEARTBEAT = 0.25
 #: of them; with the agents' default 0.5 s, two heartbeats, 4 %: a 5-robot run's cells jumped
 #: about 25 times in 8 s, and the robots with them).
 REALTIME_STALENESS = 4 * REALTIME_BROADCAST_HEARTBEAT
+#: [s] Real time: an agent's CoverageStatus goes out every this much sim time (and at once
+#: when what it counts or says beyond its step changes): its three readers (recorder,
+#: visualizer, the runner's progress line) took 60 receptions a tick at N = 20 for diagnostics
+#: nobody reads at 20 Hz.
+REALTIME_STATUS_PERIOD = 0.2
 #: A real-time run's estimators (a sensing model) take a commanded acceleration as known to
 #: within all of it, not a tenth: the driver applies a command from its arrival and holds the
 #: one before until then, so what was applied over a tick can differ from what the agent sent
@@ -242,6 +247,7 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
         agent.setdefault('broadcast_drift', list(REALTIME_BROADCAST_DRIFT))
         agent.setdefault('broadcast_heartbeat', REALTIME_BROADCAST_HEARTBEAT)
         agent.setdefault('staleness', REALTIME_STALENESS)
+        agent['status_period'] = REALTIME_STATUS_PERIOD
         if not scenario.sensing.exact:
             agent.setdefault('model_acceleration_error', REALTIME_ACCELERATION_ERROR)
     if scenario.sensing.pose_output == 'pose' and mode == 'realtime':

@@ -32,6 +32,7 @@ from coverage_sim.tools.processes import Child, Run, process_usage
 from coverage_sim.tools.progress import ProgressWatcher
 from coverage_sim.tools.run_setup import (
     LIVE_MODULE,
+    REALTIME_STATUS_PERIOD,
     agent_command,
     agent_groups,
     node_commands,
@@ -299,13 +300,14 @@ class Session:
     def wait_for_last_answers(self) -> None:
         """Every live agent answers the last tick before anyone is stopped, so the bag holds
         each robot's answer to every tick (in real time: to one of the ticks of the last
-        FINAL_ANSWER_SLACK_S); then the progress line of the end.
+        FINAL_ANSWER_SLACK_S and status period); then the progress line of the end.
         """
         assert self.watcher is not None
         sim = self.watcher.sim
         last = int(sim.get('tick', -1))
-        if self.mode == 'realtime':
-            last -= round(FINAL_ANSWER_SLACK_S * self.scenario.control_rate)
+        if self.mode == 'realtime':   # and an agent's statuses are a status period apart
+            last -= round((FINAL_ANSWER_SLACK_S + REALTIME_STATUS_PERIOD) *
+                          self.scenario.control_rate)
         live = set(range(self.scenario.n_robots)) - set(self.dropped) - \
             {int(i) for i in sim.get('dropped', [])}
         self.silent = self.watcher.wait_for_answers(last, live, FINAL_ANSWER_TIMEOUT)
