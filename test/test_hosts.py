@@ -257,7 +257,11 @@ def test_a_real_time_run_with_agents_on_two_other_hosts_hears_every_team_mate(tm
     msgs, _, _ = bag_messages(out / 'bag', {'/coverage/status'})
     statuses = [store.deserialize_cdr(raw, kind) for _, kind, raw in msgs]
     steps = [s for s in statuses if not s.braking]
-    assert len(steps) >= 4 * 60
+    # A real-time agent's status goes out every status_period (0.2 s: 20 in 4 s, about 15
+    # once it steps) and at once when its neighbour count changes: a tick that lacked a team
+    # mate would be in the bag.
+    period = params['/**']['ros__parameters']['status_period']
+    assert period > 0 and len(steps) >= 4 * 0.75 * 4.0 / period
     assert all(s.neighbour_count == 3 for s in steps), \
         sorted({(s.robot_id, s.neighbour_count) for s in steps})
     # what each used was fresh: the agents broadcast event-triggered, at least every
