@@ -1,5 +1,7 @@
-# Per-agent coverage diagnostics, one message per control tick, on /coverage/status.
-# Meant for recording, analysis and visualization; no controller subscribes to it.
+# Per-agent coverage diagnostics on /coverage/status: one message per control tick, or in real
+# time with the agent parameter status_period one per that much sim time and at once when
+# what it counts or says beyond the step changes (docs/architecture.md). Meant for recording,
+# analysis and visualization; no controller subscribes to it.
 
 # header.stamp is the control tick the diagnostics describe (sim time). header.frame_id is
 # the world frame the cell and the centroid are expressed in.
