@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from typing import Protocol
 
 from coverage_agents.core.agent_core import StepJob, StepResult
@@ -228,15 +229,15 @@ class Stepper:
             self.state_after_step = None
         self.publish_status(own, tick, result, interval)
 
-    def status_notable(self, result: StepResult) -> tuple[object, ...]:
-        """What a status says beyond its step: when any of it changes, the status goes out at
-        once whatever ``status_period`` says.
+    def status_notable(self, result: StepResult, suspects: Sequence[int]
+                       ) -> tuple[object, ...]:
+        """What a status says beyond its step (``suspects``: the suspect robots it lists):
+        when any of it changes, the status goes out at once whatever ``status_period`` says.
         """
         return (result.braking, result.neighbour_count, result.cell.exact, self.rejected,
                 self.rejected_by_kind[AUTH], self.rejected_by_kind[IMPLAUSIBLE],
                 self.core.density_update.stamp, self.core.densities.changes,
-                self.impersonations, self.table.suspects() if self.table.evidence else (),
-                self.odometry_writers)
+                self.impersonations, tuple(suspects), self.odometry_writers)
 
     def publish_status(self, own: RobotState, tick: int, result: StepResult,
                        interval: float) -> None:
@@ -244,8 +245,9 @@ class Stepper:
         ``status_period`` when that much sim time has passed since the last one or what it
         says beyond the step changed (:meth:`status_notable`).
         """
+        suspects = self.table.suspects() if self.table.evidence else ()
         if self.status_period > 0.0:
-            notable = self.status_notable(result)
+            notable = self.status_notable(result, suspects)
             last = self.status_sent
             if last is not None and notable == last[1] and \
                     own.stamp - last[0] < self.status_period - 1e-9:
@@ -267,7 +269,7 @@ class Stepper:
             max_neighbour_age=max(ages) if ages else 0.0,
             density_stamp=max(0.0, self.core.density_update.stamp),
             density_changes=self.core.densities.changes, impersonations=self.impersonations,
-            suspect_robots=self.table.suspects() if self.table.evidence else (),
+            suspect_robots=suspects,
             rejected_unauthenticated=self.rejected_by_kind[AUTH],
             rejected_implausible=self.rejected_by_kind[IMPLAUSIBLE],
             odometry_writers=self.odometry_writers))
