@@ -22,6 +22,7 @@ from coverage_agents.messages.auth import (
     OUTSIDE_TEAM,
     REPLAYED,
     STALE,
+    STATE,
     UNSIGNED,
     WRONG_TAG,
     KeyFileError,
@@ -45,7 +46,8 @@ from coverage_agents.messages.wire import (
     decode_wheel_torques,
     encode_odometry,
 )
-from coverage_agents.nodes.agent_neighbours import NeighbourIntake, neighbour_state
+from coverage_agents.nodes.agent_neighbours import NeighbourIntake, neighbour_state, verify_state
+from coverage_agents.nodes.rejections import AUTH
 
 NOW = 1_700_000_000_000_000     # [us] a receiver's wall clock
 
@@ -456,6 +458,35 @@ class _Intake(NeighbourIntake):
 
     def reject(self, why, kind='invalid'):
         self.rejected.append((why, kind))
+
+
+def test_an_own_echo_is_passed_over_unread_and_a_replay_of_an_older_one_stays_replayed():
+    """The states an agent sent come back on the states topic: one equal to what it sent is
+    not decoded nor checked (read_states), and the verifier takes the sent one's sequence as
+    the last accepted of this robot, so a replay of an older own state is REPLAYED (refused
+    as such), not taken for an impostor as a first-seen state would be.
+    """
+    key = new_key('t', 0, 19)
+    intake = _Intake(key)
+    intake.own_sent = collections.OrderedDict()
+    intake.unread, intake.peeked, intake.reading = [], set(), False
+    sign = signer(key)
+    older = state(sign, x=1.0, y=1.0, stamp=1.5)       # sent long ago: out of own_published
+    sent = state(sign, x=1.0, y=1.0, stamp=2.0)
+    intake.remember_own(2.0, intake.own, sent, sign.sequencer.last)
+    read = []
+    intake.on_state = lambda msg, now_us=None: read.append(msg)
+    intake.unread = [sent, older]
+    intake.read_states()
+    assert [m.stamp for m in read] == [1.5]             # the echo was passed over
+    forged, replayed = verify_state(intake.verifier, read[0])
+    assert (forged, replayed) == (None, True)
+    assert intake.own_state(neighbour_state(read[0]), replayed) is None
+    assert intake.impersonations == 0
+    assert intake.rejected == [("replayed agent state with this robot's id 3", AUTH)]
+    # the verifier never goes back: an older sequence reported as sent changes nothing
+    intake.verifier.sent(STATE, 3, 5)
+    assert intake.verifier.last[(STATE, 3)] == sign.sequencer.last
 
 
 def test_an_impostor_of_this_robot_is_an_obstacle_unless_it_claims_its_own_disk():

@@ -6,6 +6,8 @@ import csv
 import math
 import re
 import subprocess
+import sys
+import time
 
 import pytest
 
@@ -32,6 +34,8 @@ def test_coverage_bench_writes_every_table_it_was_asked_for(tmp_path):
     transport = list(csv.DictReader(open(out / 'transport.csv')))
     # 3 peers each hear all 3 publishers at 20 Hz for 2 s: about 360 receptions, 180/s.
     assert all(100 < float(r['receptions_per_s']) < 250 for r in transport), transport
+    # every peer shut down cleanly within its grace after giving its count
+    assert all(r['slow_exits'] == '0' for r in transport), transport
     report = (out / 'bench.md').read_text()
     assert 'Ceiling' in report
     # The machine's capacity at the start and at the end, as numbers a reader can use.
@@ -46,6 +50,28 @@ def test_coverage_bench_writes_every_table_it_was_asked_for(tmp_path):
     assert page.split('\n', 1)[1] != '' and render(out) == report
     assert sorted(p.name for p in (tmp_path / 'docs' / 'performance').glob('*.csv')) == \
         ['accuracy.csv', 'agent_step.csv', 'transport.csv']
+
+
+def test_a_transport_peer_that_gives_no_count_is_named_at_its_deadline():
+    from coverage_sim.tools.bench_system import TransportError, _read_counts
+    talker = subprocess.Popen([sys.executable, '-c', 'print(7, 0.5, flush=True)'],
+                              stdout=subprocess.PIPE, text=True)
+    silent = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'],
+                              stdout=subprocess.PIPE, text=True)
+    mute = subprocess.Popen([sys.executable, '-c', 'pass'], stdout=subprocess.PIPE, text=True)
+    try:
+        assert _read_counts([talker], time.monotonic() + 20) == ['7 0.5\n']
+        t0 = time.monotonic()
+        with pytest.raises(TransportError, match=f'PID {silent.pid} printed no count'):
+            _read_counts([silent], time.monotonic() + 1.0)
+        assert time.monotonic() - t0 < 10      # at its deadline, not after the child's end
+        with pytest.raises(TransportError, match=f'PID {mute.pid} ended without a count'):
+            _read_counts([mute], time.monotonic() + 20)
+    finally:
+        for p in (talker, silent, mute):       # ended by their PIDs
+            p.kill()
+            p.wait()
+            p.stdout.close()
 
 
 def test_docs_performance_is_the_render_of_the_bench_data_beside_it():

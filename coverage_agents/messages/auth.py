@@ -77,6 +77,9 @@ SEQUENCE_WINDOW_US = 60_000_000
 #: any state is sent.)
 FIRST_SEEN_GRACE_US = 10_000_000
 
+#: Robots whose frame and name a Verifier remembers (a key's team may be larger).
+MAX_SENDERS = 4096
+
 #: The message kinds, each with the version of its canonical body (NUL-terminated: no kind
 #: is a prefix of another).
 STATE = b'coverage_msgs/AgentState/1\x00'
@@ -335,14 +338,16 @@ class Verifier:
         #: the oldest sequence a robot's first message may have (FIRST_SEEN_GRACE_US)
         self.oldest_first = (clock() if start_us is None else start_us) - FIRST_SEEN_GRACE_US
         self.last: dict[tuple[bytes, int], int] = {}
+        #: per robot of the team, the frame and name of its newest state and their bytes
+        self.senders: dict[int, tuple[str, str, bytes]] = {}
 
     def state(self, m: StateFields, now_us: int | None = None) -> str | None:
         """:meth:`check` of a decoded coverage_msgs/AgentState.
 
         The same steps as ``check(STATE, ..., state_body_of(m))`` in one function (an agent
-        checks every team mate's state of every tick: 19 a tick at N = 20, each called from a
-        callback of its own, whose caches the rest of the process keeps cold; test_auth checks
-        it against :meth:`check`).
+        checks every team mate's state of every tick: 19 a tick at N = 20; test_auth checks
+        it against :meth:`check`). A receiver that checks a batch of states passes the batch's
+        ``now_us`` (reading the clock is a fifth of a check).
         """
         sequence, tag, robot_id = m.sequence, m.tag, m.robot_id
         if sequence == 0 and tag == ZERO_TAG:
@@ -350,10 +355,15 @@ class Verifier:
         key = self.key
         if not key.first <= robot_id <= key.last:
             return OUTSIDE_TEAM
+        sender = self.senders.get(robot_id)    # frame, name, their canonical bytes
+        if sender is None or sender[0] != m.frame_id or sender[1] != m.name:
+            sender = (m.frame_id, m.name, _sender(m.frame_id, robot_id, m.name))
+            if robot_id in self.senders or len(self.senders) < MAX_SENDERS:
+                self.senders[robot_id] = sender
         mac = key._mac.copy()
-        mac.update(_STATE_HEAD.pack(STATE, robot_id, sequence, m.sec, m.nanosec) +
-                   _sender(m.frame_id, robot_id, m.name) +
-                   _STATE_TAIL.pack(m.tick, m.x, m.y, m.theta, m.v, m.w, m.radius,
+        mac.update(_STATE_HEAD.pack(STATE, robot_id, sequence, m.sec, m.nanosec))
+        mac.update(sender[2])
+        mac.update(_STATE_TAIL.pack(m.tick, m.x, m.y, m.theta, m.v, m.w, m.radius,
                                     m.impersonated))
         if not hmac.compare_digest(mac.digest(), tag) and not (
                 self.legacy and hmac.compare_digest(
@@ -403,6 +413,15 @@ class Verifier:
         if not self.key.verifies(kind, robot_id, sequence, tag, body, self.legacy):
             return WRONG_TAG
         return self._in_order(kind, robot_id, sequence, operator, now_us)
+
+    def sent(self, kind: bytes, robot_id: int, sequence: int) -> None:
+        """The receiver's own process sent a message of ``kind`` for ``robot_id`` signed with
+        ``sequence``: the last accepted of that robot and kind, as if its echo had been
+        checked (an echo passed over unread; a replay of an older one is REPLAYED).
+        """
+        slot = (kind, robot_id)
+        if sequence > self.last.get(slot, 0):
+            self.last[slot] = sequence
 
     def _in_order(self, kind: bytes, robot_id: int, sequence: int, operator: bool,
                   now_us: int | None) -> str | None:

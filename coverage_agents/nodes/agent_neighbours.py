@@ -27,7 +27,7 @@ import time
 from coverage_agents.core.neighbours import SUSPECT_MEMORY, NeighbourTable
 from coverage_agents.core.state import RobotState
 from coverage_agents.core.validation import received_state_problem
-from coverage_agents.messages.auth import REPLAYED, Verifier
+from coverage_agents.messages.auth import REPLAYED, STATE, Verifier, wall_microseconds
 from coverage_agents.messages.ros_math import tick_of
 from coverage_agents.messages.wire import StateFields, decode_agent_state, peek_state
 from coverage_agents.nodes.rejections import AUTH
@@ -39,15 +39,17 @@ OWN_ECHO_TICKS = 200
 UNREAD_LIMIT = 1024
 
 
-def verify_state(verifier: Verifier | None, msg: StateFields) -> tuple[str | None, bool]:
+def verify_state(verifier: Verifier | None, msg: StateFields,
+                 now_us: int | None = None) -> tuple[str | None, bool]:
     """(why to reject it, or None; whether it is a replay) of a received state, by its tag
-    (without authentication: nothing to reject). A replay, an authentic state not newer than
-    the last one accepted of its robot, is not rejected here: of a suspect robot, or with
-    this robot's own id, it tells something (:meth:`NeighbourTable.admit`).
+    (without authentication: nothing to reject) at the receiver's clock ``now_us`` (default
+    now). A replay, an authentic state not newer than the last one accepted of its robot, is
+    not rejected here: of a suspect robot, or with this robot's own id, it tells something
+    (:meth:`NeighbourTable.admit`).
     """
     if verifier is None:
         return None, False
-    reason = verifier.state(msg)
+    reason = verifier.state(msg, now_us)
     if reason == REPLAYED:
         return None, True
     return (None if reason is None else
@@ -77,6 +79,9 @@ class NeighbourIntake:
         # are not another robot claiming its id (bounded: the last OWN_ECHO_TICKS ticks).
         self.own_published: collections.OrderedDict[float, tuple[float, float]] = \
             collections.OrderedDict()
+        # The same states as sent (bytes): an echo equal to one of them is this agent's own,
+        # passed over before it is decoded or checked (read_states).
+        self.own_sent: collections.OrderedDict[bytes, None] = collections.OrderedDict()
         self.impersonations = 0
         self.impersonated_at = -math.inf   # stamp of the newest state impersonating this robot
         self.unread: list[bytes] = []   # states as received, in their order (read_states)
@@ -118,22 +123,25 @@ class NeighbourIntake:
         unread, self.unread = self.unread, []
         self.peeked.clear()
         self.reading = True
+        own_sent = self.own_sent
+        now_us = wall_microseconds()     # the receiver's clock of this batch (Verifier)
         try:
             for data in unread:
-                self.on_state(decode_agent_state(data))
+                if data not in own_sent:
+                    self.on_state(decode_agent_state(data), now_us)
         finally:
             self.reading = False
 
-    def on_state(self, msg: StateFields | None) -> None:
+    def on_state(self, msg: StateFields | None, now_us: int | None = None) -> None:
         """A neighbour's state (decoded by :func:`decode_agent_state`; None: the bytes were
         not an AgentState): keep the newest valid one per robot. The checks every receiver
-        makes are :func:`verify_state` (with authentication, first) and
-        :func:`received_state_problem`; then this robot's own (its id, its clock), the fault
-        injection, and :meth:`accept`.
+        makes are :func:`verify_state` (with authentication, first; ``now_us`` the receiver's
+        clock, default now) and :func:`received_state_problem`; then this robot's own (its
+        id, its clock), the fault injection, and :meth:`accept`.
         """
         if msg is None:
             return self.reject('malformed agent state', 'malformed')
-        forged, replayed = verify_state(self.verifier, msg)
+        forged, replayed = verify_state(self.verifier, msg, now_us)
         if forged is not None:
             return self.reject(forged, AUTH)
         problem = received_state_problem(msg, self.config.frame_id, self.config.bounds,
@@ -158,13 +166,23 @@ class NeighbourIntake:
         self.accept(state, replayed)
         return None
 
-    def remember_own(self, stamp: float, own: RobotState) -> None:
-        """Remember a state this agent broadcast (its stamp, its position): its echo is not an
-        impostor (:meth:`own_state`). The last OWN_ECHO_TICKS are kept.
+    def remember_own(self, stamp: float, own: RobotState, sent: bytes = b'',
+                     sequence: int = 0) -> None:
+        """Remember a state this agent broadcast (its stamp, its position; ``sent`` the bytes
+        it sent, signed with ``sequence``): its echo is not an impostor (:meth:`own_state`),
+        and an echo equal to ``sent`` is passed over unread (:meth:`read_states`; the verifier
+        takes ``sequence`` as the last accepted of this robot, so a replay of an older one is
+        still REPLAYED). The last OWN_ECHO_TICKS are kept.
         """
         self.own_published[stamp] = (own.x, own.y)
         while len(self.own_published) > OWN_ECHO_TICKS:
             self.own_published.popitem(last=False)
+        if sent:
+            self.own_sent[sent] = None
+            while len(self.own_sent) > OWN_ECHO_TICKS:
+                self.own_sent.popitem(last=False)
+            if self.verifier is not None and sequence:
+                self.verifier.sent(STATE, self.robot_id, sequence)
 
     def own_state(self, state: RobotState, replayed: bool = False) -> bool | None:
         """A valid state with this robot's id: its own echo (True, whenever it arrives), or

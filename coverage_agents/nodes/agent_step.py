@@ -64,7 +64,7 @@ class Stepper:
             state = self.signer.state(now, self.config.frame_id, self.robot_id, self.name,
                                       tick, told.x, told.y, told.theta, told.v, told.w,
                                       told.radius, self.impersonated())
-            self.remember_own(now, own)
+            self.remember_own(now, own, state, self.signer.sequencer.last)
             # Lockstep: the state goes out first, the neighbours wait for it. Real time: the
             # torques go out first (publish), so the step's answer does not queue behind the
             # team's state traffic of this tick.

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import selectors
 import subprocess
 import sys
 import tempfile
@@ -24,7 +25,7 @@ from coverage_sim.tools.run_setup import one_host_graph
 
 # -- 4: transport ceiling --------------------------------------------------------------------
 TRANSPORT_PEER = r"""
-import resource, sys, time, rclpy
+import faulthandler, resource, sys, time, rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.task import Future
 from coverage_msgs.msg import AgentState
@@ -32,6 +33,7 @@ from coverage_agents.nodes.ros_common import STATES_QOS
 from coverage_agents.messages.wire import decode_agent_state, encode_agent_state
 rate, seconds, executor_kind, start_at = float(sys.argv[1]), float(sys.argv[2]), sys.argv[3], \
     float(sys.argv[4])
+EXIT_GRACE_S = float(sys.argv[5])
 rclpy.init()
 node = rclpy.create_node('peer')
 count = [0]
@@ -61,34 +63,88 @@ while not done.done() and time.monotonic() < give_up:   # as run_node spins
     ex.spin_until_future_complete(done, timeout_sec=0.5)
 u1 = resource.getrusage(resource.RUSAGE_SELF)
 print(count[0] - c0, (u1.ru_utime + u1.ru_stime) - (u0.ru_utime + u0.ru_stime), flush=True)
+# as run_node ends: a shutdown that outlasts its grace writes every thread's stack to stderr
+# and exits (faulthandler's watchdog is a C thread), so a hang names where it hangs
+faulthandler.dump_traceback_later(EXIT_GRACE_S, exit=True)
+ex.shutdown()
+node.destroy_node()
+rclpy.try_shutdown()
+faulthandler.cancel_dump_traceback_later()
 """
 
 
+#: Seconds a peer has to end after it printed its count; then its faulthandler writes its
+#: threads' stacks to stderr and exits (code 1), and the bench counts it as a slow exit.
+PEER_EXIT_GRACE_S = 5.0
+
+
+class TransportError(RuntimeError):
+    """A transport peer that gave no count: names its PID, its exit code and its stderr."""
+
+
+def _read_counts(procs: Sequence[subprocess.Popen[str]], deadline: float) -> list[str]:
+    """Each peer's line of output (its count and CPU), read as it comes (a peer is not
+    waited for to end before the others are read); raises TransportError for a peer that gave
+    none by ``deadline`` (time.monotonic) or ended without one.
+    """
+    lines: dict[int, str] = {}
+    with selectors.DefaultSelector() as sel:
+        for k, p in enumerate(procs):
+            assert p.stdout is not None
+            sel.register(p.stdout, selectors.EVENT_READ, k)
+        while len(lines) < len(procs):
+            left = deadline - time.monotonic()
+            ready = sel.select(timeout=max(0.0, left)) if left > 0 else []
+            if not ready:
+                k = next(k for k in range(len(procs)) if k not in lines)
+                raise TransportError(f'transport peer PID {procs[k].pid} printed no count '
+                                     f'within the deadline')
+            for key, _ in ready:
+                k = key.data
+                line = procs[k].stdout.readline() if procs[k].stdout else ''
+                sel.unregister(key.fileobj)
+                if not line.strip():
+                    raise TransportError(f'transport peer PID {procs[k].pid} ended without a '
+                                         f'count (exit code {procs[k].wait()})')
+                lines[k] = line
+    return [lines[k] for k in range(len(procs))]
+
+
 def transport(n: int, rate: float, seconds: float, executor: str,
-              domain: int) -> tuple[float, float]:
-    """(receptions per second, CPU microseconds per reception) of a bare rclpy swarm, in
-    the graph of a run (:func:`one_host_graph`: UDP on 127.0.0.1).
+              domain: int) -> tuple[float, float, int]:
+    """(receptions per second, CPU microseconds per reception, slow exits) of a bare rclpy
+    swarm, in the graph of a run (:func:`one_host_graph`: UDP on 127.0.0.1). A slow exit is a
+    peer that did not end within PEER_EXIT_GRACE_S of giving its count (its stacks are in
+    the bench's stderr); its count still counts.
     """
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     one_host_graph(env, n)
     start_at = time.time() + 4.0 + 0.15 * n   # everyone discovered before measuring
     procs = [subprocess.Popen([sys.executable, '-c', TRANSPORT_PEER, str(rate), str(seconds),
-                               executor, str(start_at)], env=env, stdout=subprocess.PIPE,
-                              text=True) for _ in range(n)]
+                               executor, str(start_at), str(PEER_EXIT_GRACE_S)], env=env,
+                              stdout=subprocess.PIPE, text=True) for _ in range(n)]
     total = cpu = 0.0
-    deadline = time.monotonic() + 120 + seconds
+    slow = 0
     try:
-        for p in procs:
-            out, _ = p.communicate(timeout=max(1.0, deadline - time.monotonic()))
-            got, used = out.split()
+        for line in _read_counts(procs, time.monotonic() + 120 + seconds):
+            got, used = line.split()
             total += float(got)
             cpu += float(used)
+        end_by = time.monotonic() + PEER_EXIT_GRACE_S + 5.0
+        for p in procs:
+            try:
+                code = p.wait(timeout=max(0.1, end_by - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                code = None
+            slow += code != 0
     finally:
         for p in procs:            # a peer that hung: ended by its PID, never by name
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    return total / seconds, 1e6 * cpu / max(total, 1.0)
+            if p.stdout:
+                p.stdout.close()
+    return total / seconds, 1e6 * cpu / max(total, 1.0), slow
 
 
 def table_transport(out: Path, n: int, rates: Sequence[float], seconds: float,
@@ -101,18 +157,21 @@ def table_transport(out: Path, n: int, rates: Sequence[float], seconds: float,
     ceiling = cost = 0.0
     for executor in ('events', 'single_threaded'):
         for f in rates:
-            rec, cpu = transport(n, f, seconds, executor, domain)
-            rows.append([executor, n, f, n * n * f, rec, cpu])
+            rec, cpu, slow = transport(n, f, seconds, executor, domain)
+            rows.append([executor, n, f, n * n * f, rec, cpu, slow])
             if executor == 'events' and rec > ceiling:
                 ceiling, cost = rec, cpu
     text = write_table(out, 'transport', ['executor', 'N', 'rate_hz', 'offered_per_s',
-                                          'receptions_per_s', 'cpu_us_per_reception'], rows,
+                                          'receptions_per_s', 'cpu_us_per_reception',
+                                          'slow_exits'], rows,
                        f'4. Transport ceiling: {n} rclpy processes, one shared topic, '
                        f'AgentState received raw and decoded as the agents do, spun as '
                        f'run_node spins',
                        f'Ceiling (EventsExecutor, max over rates): {ceiling:.0f} receptions/s, '
                        f'{cost:.0f} us of CPU per reception (its publication included). The '
-                       f'shares of tables 5 and 7 are of this ceiling.')
+                       f'shares of tables 5 and 7 are of this ceiling. slow_exits: peers '
+                       f'that had not ended {PEER_EXIT_GRACE_S:g} s after giving their count '
+                       f'(their stacks went to stderr; their counts count).')
     return text, ceiling, cost
 
 
