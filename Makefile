@@ -27,7 +27,7 @@ test: setup
 	@echo "[make test] lint, then pytest on $(PYTEST_WORKERS) workers (the core without ROS, and real ROS 2 processes)"
 	@$(ENV) && ruff check coverage_agents coverage_sim test && mypy && \
 	  python -m pytest -q -p no:cacheprovider -m 'not slow' -n $(PYTEST_WORKERS) --dist loadfile \
-	  $(PYTEST_ARGS) test
+	  --durations=15 $(PYTEST_ARGS) test
 
 # Every test, the slow ones too (velocity robots at the paper's scale in both modes, 35
 # processes on localhost, the bench's real-time table and peer, the reproduction report), one
