@@ -576,20 +576,22 @@ class Hung(rclpy.node.Node):
         super().__init__('hung')
         self.create_timer(0.1, lambda: print('spinning', flush=True))
 
-    def destroy_node(self):
+    def HOOK(self):
         time.sleep(60)   # a shutdown that never ends (as rclpy's once did under a flood)
 
 sys.exit(run_node(Hung, 'hung'))
 """
 
 
-def test_a_node_whose_shutdown_hangs_exits_within_two_seconds_of_sigint(tmp_path):
-    from coverage_agents.nodes.ros_common import EXIT_HUNG
+def _stop_hung_node(tmp_path, hook):
+    """Start HUNG_NODE with its 60 s sleep in ``hook``, SIGINT it once it spins: (exit code,
+    seconds it took after the signal, its log).
+    """
     log = tmp_path / 'hung.log'
     with open(log, 'wb') as sink:
-        proc = subprocess.Popen([sys.executable, '-c', HUNG_NODE], stdout=sink,
-                                stderr=subprocess.STDOUT, env=ros_env(private_domain()),
-                                cwd=ROOT)
+        proc = subprocess.Popen([sys.executable, '-c', HUNG_NODE.replace('HOOK', hook)],
+                                stdout=sink, stderr=subprocess.STDOUT,
+                                env=ros_env(private_domain()), cwd=ROOT)
     try:
         assert wait_for_line(log, 'spinning')
         signalled = time.monotonic()
@@ -597,13 +599,28 @@ def test_a_node_whose_shutdown_hangs_exits_within_two_seconds_of_sigint(tmp_path
         code = proc.wait(timeout=30)
         took = time.monotonic() - signalled
     finally:
-        if proc.poll() is None:
+        if proc.poll() is None:      # ended by its PID
             proc.kill()
             proc.wait()
-    text = log.read_text()
+    return code, took, log.read_text()
+
+
+def test_a_node_whose_shutdown_hangs_exits_within_its_grace_of_sigint(tmp_path):
+    from coverage_agents.nodes.ros_common import EXIT_HUNG
+    code, took, text = _stop_hung_node(tmp_path, 'farewell')
     assert code == EXIT_HUNG, text
     assert took < 15.0, took    # the grace (5 s), not the 60 s the shutdown would take
-    assert 'Timeout' in text and 'destroy_node' in text   # every thread's stack, in the log
+    assert 'Timeout' in text and 'farewell' in text   # every thread's stack, in the log
+
+
+def test_a_node_stopped_by_sigint_ends_without_destroying_its_entities(tmp_path):
+    # Stopped from outside, a process ends as soon as its data is safe: its entities are not
+    # destroyed one by one (each destruction is a graph update to every participant; at N = 50
+    # the median process took 3.9 s to exit). A destroy_node that would take 60 s is not run.
+    code, took, text = _stop_hung_node(tmp_path, 'destroy_node')
+    assert code == 0, text
+    assert took < 5.0, took      # well before the grace: nothing waited for
+    assert 'Timeout' not in text, text
 
 
 def test_a_process_that_ignores_sigint_is_killed_and_named(tmp_path, capsys):

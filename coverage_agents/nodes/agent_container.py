@@ -180,13 +180,12 @@ class AgentContainer(Node):
             self.batched_steps += len(due)
             self.step_together(due)
 
-    def destroy_node(self) -> None:
-        """Say how the real-time steps were batched, then destroy the node."""
+    def farewell(self) -> None:
+        """Say how the real-time steps were batched (run_node calls it as the process ends)."""
         if self.batches:
             self.get_logger().info(f'real time: {self.batched_steps} steps taken in '
                                    f'{self.batches} batches '
                                    f'({self.batched_steps / self.batches:.2f} a batch)')
-        super().destroy_node()
 
     def step_together(self, agents: list[CoverageAgent]) -> None:
         """The due steps of ``agents`` (the last awaited state of their tick just came), in

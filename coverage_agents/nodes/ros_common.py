@@ -41,14 +41,13 @@ DISCOVERY_PERIOD = 3.5
 SPIN_TIMEOUT = 0.5
 #: Wall seconds a node that ends by itself waits for its readers to acknowledge its last data.
 FLUSH_TIMEOUT = 3.0
-#: Wall seconds a node process may take to destroy its nodes and shut rclpy down once its
-#: data is safe (the recorder's bag closed, the last samples acknowledged) after a SIGINT or
-#: SIGTERM: 0.2-0.4 s is usual, over 1.5 s with 50 processes stopping at once on a machine
-#: loaded 25 times over (each entity destroyed is announced to every participant). Past it the
-#: process prints every thread's stack (a hang in rclpy or Fast DDS, which was seen under a
-#: flood of samples: destroy_node waiting in native code with the GIL held, where no
-#: Python-level timer could run) and exits with EXIT_HUNG: never unbounded, and before the
-#: runner's kill (10 s).
+#: Wall seconds a node process may take to end after a SIGINT or SIGTERM (its loop's end,
+#: on_exit, the executor's shutdown and the nodes' farewells; it then ends without
+#: destroying its entities, see run_node), or to destroy its nodes and shut rclpy down once
+#: its data is safe when it ends by itself (SELF_END_GRACE). Past it the process prints every
+#: thread's stack (a hang in rclpy or Fast DDS, which was seen under a flood of samples:
+#: destroy_node waiting in native code with the GIL held, where no Python-level timer could
+#: run) and exits with EXIT_HUNG: never unbounded, and before the runner's kill (10 s).
 SHUTDOWN_GRACE = 5.0
 #: The same for a process that ends by itself (the simulator after its last tick).
 SELF_END_GRACE = 15.0
@@ -185,7 +184,10 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
     (ValueError from ``factory``, or a value of the wrong type rclpy refuses) give 2 with a
     message naming them. A node ends the process
     with :func:`end_process` (which sets its ``exit_code``) or by raising SystemExit(code);
-    ``on_exit(node)`` runs before the nodes are destroyed (the recorder closes its bag there).
+    ``on_exit(node)`` runs before the nodes are destroyed (the recorder closes its bag there),
+    then each node's ``farewell()`` if it has one (what it says at its end). A process stopped
+    by SIGINT or SIGTERM then ends at once (``os._exit``), without destroying its nodes; one
+    that ends by itself destroys them and shuts rclpy down.
 
     The executor is rclpy's EventsExecutor (C++): it costs 2.5x less CPU per received message
     than the SingleThreadedExecutor (DESIGN s2; ``coverage bench`` table 4). Its blocking
@@ -268,6 +270,22 @@ def run_node(factory: Any, label: str, args: list[str] | None = None,
         faulthandler.dump_traceback_later(
             SHUTDOWN_GRACE if signals or not rclpy.ok() else SELF_END_GRACE, exit=True)
         executor.shutdown()
+        for n in reversed(nodes):
+            farewell = getattr(n, 'farewell', None)
+            if farewell is not None:
+                farewell()
+        if signals:
+            # Stopped from outside (the run ends, or Ctrl-C): the process ends here, as
+            # SIGKILL would end it for DDS (the other participants drop it at its lease's
+            # end), without destroying its entities one by one. Each destruction publishes
+            # a graph update to every participant, and at N = 50 one process per robot the
+            # 50 processes' updates and interpreter teardowns made the median process exit
+            # 3.9 s after SIGINT (1 of 52 hung 5 s in destroy_node); ended here, 0.4 s
+            # (docs/architecture.md). Nothing is lost: no callback runs any more, on_exit
+            # has run (the recorder's bag is closed) and the logs are flushed.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
         for n in reversed(nodes):
             n.destroy_node()
         rclpy.try_shutdown()

@@ -76,11 +76,12 @@ class LiveView(Node):
         channel.log(data, log_time=time.time_ns())
         self.forwarded += 1
 
-    def destroy_node(self) -> None:
-        """Stop the WebSocket server."""
+    def farewell(self) -> None:
+        """Stop the WebSocket server and say what was forwarded (run_node calls it as the
+        process ends).
+        """
         self.server.stop()
         print(f'[live_view] forwarded {self.forwarded} messages', file=sys.stderr)
-        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -206,11 +206,12 @@ class Visualizer(Node):
             detection_radius=cfg.detection_radius)))
         self.published += 1
 
-    def destroy_node(self) -> None:
-        """Say what was drawn and refused (to stderr: the context may be shut down)."""
+    def farewell(self) -> None:
+        """Say what was drawn and refused (to stderr: the context may be shut down; run_node
+        calls it as the process ends).
+        """
         print(f'[visualizer] {self.published} marker arrays published; {self.view.rejected} '
               f'states or cells not drawn', file=sys.stderr)
-        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
