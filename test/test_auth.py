@@ -475,10 +475,12 @@ def test_an_own_echo_is_passed_over_unread_and_a_replay_of_an_older_one_stays_re
     sent = state(sign, x=1.0, y=1.0, stamp=2.0)
     intake.remember_own(2.0, intake.own, sent, sign.sequencer.last)
     read = []
-    intake.on_state = lambda msg, now_us=None: read.append(msg)
+    intake.on_state = lambda msg, now_us=None: read.append((msg, now_us))
     intake.unread = [sent, older]
     intake.read_states()
-    assert [m.stamp for m in read] == [1.5]             # the echo was passed over
+    assert [m.stamp for m, _ in read] == [1.5]          # the echo was passed over
+    assert read[0][1] == intake.verifier.clock()        # checked at the verifier's clock
+    read = [m for m, _ in read]
     forged, replayed = verify_state(intake.verifier, read[0])
     assert (forged, replayed) == (None, True)
     assert intake.own_state(neighbour_state(read[0]), replayed) is None

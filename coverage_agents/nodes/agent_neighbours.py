@@ -27,7 +27,7 @@ import time
 from coverage_agents.core.neighbours import SUSPECT_MEMORY, NeighbourTable
 from coverage_agents.core.state import RobotState
 from coverage_agents.core.validation import received_state_problem
-from coverage_agents.messages.auth import REPLAYED, STATE, Verifier, wall_microseconds
+from coverage_agents.messages.auth import REPLAYED, STATE, Verifier
 from coverage_agents.messages.ros_math import tick_of
 from coverage_agents.messages.wire import StateFields, decode_agent_state, peek_state
 from coverage_agents.nodes.rejections import AUTH
@@ -124,7 +124,8 @@ class NeighbourIntake:
         self.peeked.clear()
         self.reading = True
         own_sent = self.own_sent
-        now_us = wall_microseconds()     # the receiver's clock of this batch (Verifier)
+        # the receiver's clock for the whole batch (the verifier's: the wall clock)
+        now_us = self.verifier.clock() if self.verifier is not None else None
         try:
             for data in unread:
                 if data not in own_sent:
