@@ -100,7 +100,7 @@ def test_the_ab_table_runs_each_pair_side_by_side_and_says_what_b_changed(tmp_pa
     out = tmp_path / 'bench'
     res = subprocess.run([str(executable('coverage')), 'bench', '--out', str(out), '--only',
                           '9', '--ab-pairs', '1', '--ab-n', '3', '--ab-case', 's1_gaussian',
-                          '--ab-duration', '1', '--ab', 'authentication=off',
+                          '--ab-duration', '4', '--ab', 'authentication=off',
                           '--ab-domain-b', str(private_domain())],
                          capture_output=True, text=True, timeout=300,
                          env=ros_env(private_domain()))
@@ -110,9 +110,11 @@ def test_the_ab_table_runs_each_pair_side_by_side_and_says_what_b_changed(tmp_pa
     assert set(rows) == {'agent', 'simulator', 'recorder', 'visualizer', 'runner', 'all'}
     for role, r in rows.items():
         a, b = float(r['A_cpu_ms_per_tick']), float(r['B_cpu_ms_per_tick'])
+        # A process's CPU time comes in 10 ms steps (/proc, USER_HZ): the recorder of 3 robots
+        # uses about 2 ms a tick, two steps over the 9 or so steady ticks of a 1-s run (it once
+        # read 0 there), 13 over the 59 of a 4-s run. The runner and the visualizer (the
+        # runner reads its 3 statuses a tick only when it needs them) may still read 0.
         if role in ('runner', 'visualizer') and not (a > 0 and b > 0):
-            # below the 10 ms resolution of a process's CPU time in a run of 1 s (the runner
-            # reads its 3 statuses a tick only when it needs them): no ratio
             assert a >= 0 and b >= 0 and math.isnan(float(r['ratio_median'])), r
             continue
         assert a > 0 and b > 0, r
