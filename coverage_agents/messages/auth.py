@@ -77,7 +77,7 @@ SEQUENCE_WINDOW_US = 60_000_000
 #: any state is sent.)
 FIRST_SEEN_GRACE_US = 10_000_000
 
-#: Robots whose frame and name a Verifier remembers (a key's team may be larger).
+#: Robots whose frame and name the canonical bodies remember (a key's team may be larger).
 MAX_SENDERS = 4096
 
 #: The message kinds, each with the version of its canonical body (NUL-terminated: no kind
@@ -338,8 +338,6 @@ class Verifier:
         #: the oldest sequence a robot's first message may have (FIRST_SEEN_GRACE_US)
         self.oldest_first = (clock() if start_us is None else start_us) - FIRST_SEEN_GRACE_US
         self.last: dict[tuple[bytes, int], int] = {}
-        #: per robot of the team, the frame and name of its newest state and their bytes
-        self.senders: dict[int, tuple[str, str, bytes]] = {}
 
     def state(self, m: StateFields, now_us: int | None = None) -> str | None:
         """:meth:`check` of a decoded coverage_msgs/AgentState.
@@ -355,14 +353,9 @@ class Verifier:
         key = self.key
         if not key.first <= robot_id <= key.last:
             return OUTSIDE_TEAM
-        sender = self.senders.get(robot_id)    # frame, name, their canonical bytes
-        if sender is None or sender[0] != m.frame_id or sender[1] != m.name:
-            sender = (m.frame_id, m.name, _sender(m.frame_id, robot_id, m.name))
-            if robot_id in self.senders or len(self.senders) < MAX_SENDERS:
-                self.senders[robot_id] = sender
         mac = key._mac.copy()
         mac.update(_STATE_HEAD.pack(STATE, robot_id, sequence, m.sec, m.nanosec))
-        mac.update(sender[2])
+        mac.update(_sender(m.frame_id, robot_id, m.name))
         mac.update(_STATE_TAIL.pack(m.tick, m.x, m.y, m.theta, m.v, m.w, m.radius,
                                     m.impersonated))
         if not hmac.compare_digest(mac.digest(), tag) and not (
@@ -457,18 +450,21 @@ def _text(value: str) -> bytes:
     return out
 
 
-_SENDERS: dict[tuple[str, int, str], bytes] = {}
+#: Per robot id, the frame and name of its newest AgentState signed or checked, and their
+#: canonical bytes (at most MAX_SENDERS robots).
+_SENDERS: dict[int, tuple[str, str, bytes]] = {}
 
 
 def _sender(frame_id: str, robot_id: int, name: str) -> bytes:
     """The canonical bytes of an AgentState's frame, robot id and name (the same in every
-    state of a robot: remembered, for a bounded number of robots).
+    state of a robot: remembered per robot id, found by two string comparisons).
     """
-    out = _SENDERS.get((frame_id, robot_id, name))
-    if out is None:
-        out = _text(frame_id) + _U32.pack(robot_id) + _text(name)
-        if len(_SENDERS) < 4096:
-            _SENDERS[(frame_id, robot_id, name)] = out
+    known = _SENDERS.get(robot_id)
+    if known is not None and known[0] == frame_id and known[1] == name:
+        return known[2]
+    out = _text(frame_id) + _U32.pack(robot_id) + _text(name)
+    if known is not None or len(_SENDERS) < MAX_SENDERS:
+        _SENDERS[robot_id] = (frame_id, name, out)
     return out
 
 

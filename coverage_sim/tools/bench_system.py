@@ -79,7 +79,7 @@ PEER_EXIT_GRACE_S = 5.0
 
 
 class TransportError(RuntimeError):
-    """A transport peer that gave no count: names its PID, its exit code and its stderr."""
+    """A transport peer that gave no count: names its PID (and its exit code if it ended)."""
 
 
 def _read_counts(procs: Sequence[subprocess.Popen[str]], deadline: float) -> list[str]:
@@ -101,7 +101,7 @@ def _read_counts(procs: Sequence[subprocess.Popen[str]], deadline: float) -> lis
                                      f'within the deadline')
             for key, _ in ready:
                 k = key.data
-                line = procs[k].stdout.readline() if procs[k].stdout else ''
+                line = key.fileobj.readline()     # type: ignore[union-attr]
                 sel.unregister(key.fileobj)
                 if not line.strip():
                     raise TransportError(f'transport peer PID {procs[k].pid} ended without a '
