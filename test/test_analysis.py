@@ -30,6 +30,23 @@ def recorded(tmp_path_factory):
     return out
 
 
+def copy_bag(source, target, transform):
+    """A copy of the bag ``source`` at ``target``, each message's bytes replaced by
+    ``transform(topic, msgtype, raw)`` (None: left out).
+    """
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    with Reader(source) as reader, \
+            Writer(target, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        out = {c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data,
+                                           rihs01=c.digest, serialization_format='cdr',
+                                           offered_qos_profiles=c.ext.offered_qos_profiles)
+               for c in reader.connections}
+        for conn, stamp, raw in reader.messages():
+            raw = transform(conn.topic, conn.msgtype, raw)
+            if raw is not None:
+                writer.write(out[conn.id], stamp, raw)
+
+
 @pytest.mark.ros
 def test_metrics_from_the_bag_equal_the_reference_simulation(recorded):
     data = read_bag(recorded)
@@ -117,28 +134,76 @@ def test_a_bag_cut_off_mid_file_is_analysed_up_to_its_end(tmp_path):
 def test_a_bag_that_misses_the_start_of_its_run_says_so(recorded, tmp_path):
     # A copy of the run's bag without the odometry of its first 13 ticks (as a recorder that
     # matched the simulator late would have it): analysed from tick 13, and told.
-    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
     store = get_typestore(Stores.ROS2_JAZZY)
     late = tmp_path / 'late'
-    with Reader(recorded / 'bag') as reader, \
-            Writer(late, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        out = {c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data,
-                                           rihs01=c.digest, serialization_format='cdr',
-                                           offered_qos_profiles=c.ext.offered_qos_profiles)
-               for c in reader.connections}
-        for conn, stamp, raw in reader.messages():
-            if conn.topic.endswith('/odom'):
-                header = store.deserialize_cdr(raw, conn.msgtype).header.stamp
-                if header.sec + 1e-9 * header.nanosec < 0.64:
-                    continue
-            writer.write(out[conn.id], stamp, raw)
+
+    def early_odometry_left_out(topic, msgtype, raw):
+        if topic.endswith('/odom'):
+            header = store.deserialize_cdr(raw, msgtype).header.stamp
+            if header.sec + 1e-9 * header.nanosec < 0.64:
+                return None
+        return raw
+
+    copy_bag(recorded / 'bag', late, early_odometry_left_out)
     full, cut = read_bag(recorded), read_bag(late)
     assert cut.t[0] == pytest.approx(0.65) and len(cut.t) == len(full.t) - 13
     assert np.array_equal(cut.states, full.states[13:])
     assert any('misses the start of the run' in w and 'tick 13 (t = 0.65 s)' in w
                for w in cut.warnings), cut.warnings
     assert not any('misses the start' in w for w in full.warnings)
+
+
+@pytest.mark.ros
+def test_a_bag_signed_with_the_tags_of_version_1_is_read_alike(recorded, tmp_path):
+    # A copy of the run's bag whose states, statuses and wheel torques carry version-1 tags
+    # (their fields packed, not their bytes), as a bag recorded before version 2 has them:
+    # every sample is still taken, and the run reads the same; one state changed after
+    # signing is refused.
+    from coverage_agents.messages import auth
+    from coverage_agents.messages.wire import (
+        decode_agent_state,
+        decode_status,
+        decode_wheel_torques,
+    )
+    key = auth.load_key(recorded / 'team.key')
+    old = tmp_path / 'old'
+    resigned = {'state': 0, 'status': 0, 'torques': 0}
+    forged = 0
+
+    def v1(topic, msgtype, raw):
+        nonlocal forged
+        if topic == '/coverage/agent_states':
+            m = decode_agent_state(raw)
+            tag = key.tag(auth.STATE_V1, m.robot_id, m.sequence, auth.state_body_of(m))
+            resigned['state'] += 1
+        elif topic == '/coverage/status':
+            m = decode_status(raw)
+            tag = key.tag(auth.STATUS_V1, m.robot_id, m.sequence, auth.status_body_of(m))
+            resigned['status'] += 1
+        elif topic.endswith('/wheel_torques'):
+            m = decode_wheel_torques(raw)
+            robot = int(topic.split('/')[1].removeprefix('robot_'))
+            tag = key.tag(auth.TORQUES_V1, robot, m.sequence, auth.torques_body_of(m))
+            resigned['torques'] += 1
+        else:
+            return raw
+        assert raw[-16:] != tag
+        raw = raw[:-16] + tag
+        if topic == '/coverage/agent_states' and m.robot_id == 1 and m.tick == 50:
+            moved = bytearray(raw)       # x changed after signing
+            moved[-24 - 8 * 7] ^= 0x10
+            raw, forged = bytes(moved), forged + 1
+        return raw
+
+    copy_bag(recorded / 'bag', old, v1)
+    assert min(resigned.values()) > 100 and forged == 1
+    now, then = read_bag(recorded, key=key), read_bag(old, key=key)
+    assert now.rejected == {}
+    assert then.rejected == {'/coverage/agent_states': {'wrong tag': 1}}
+    assert then.states_accepted == now.states_accepted - 1
+    assert np.array_equal(then.states, now.states)
+    assert np.array_equal(then.torques, now.torques, equal_nan=True)
 
 
 def test_a_bag_without_odometry_names_the_missing_topics(tmp_path):

@@ -113,38 +113,51 @@ def test_a_state_verifies_once_and_every_forgery_is_named():
         OUTSIDE_TEAM
     # a recording replayed a minute later: each sequence is newer than the last, but old
     assert verifier.state(decode_agent_state(state(signer(key, NOW - 60_000_000)))) == STALE
-    # any field changed: the tag no longer verifies
+    # any field changed: the tag no longer verifies, over the fields or over the bytes
     raw = bytearray(state(signer(key, NOW + 3)))
     forged = decode_agent_state(bytes(raw))._replace(x=1.5)
     assert verifier.state(forged) == WRONG_TAG
-    assert verifier.state(decode_agent_state(bytes(raw))) is None
+    moved = bytearray(raw)
+    moved[-24 - 8 * 7] ^= 0x10                   # a bit of x
+    assert decode_agent_state(bytes(moved)).x != 1.0
+    assert verifier.state(decode_agent_state(bytes(moved)), bytes(moved)) == WRONG_TAG
+    assert verifier.state(decode_agent_state(bytes(raw)), bytes(raw)) is None
 
 
-def test_the_state_check_is_the_general_check_of_its_canonical_bytes():
-    # Verifier.state does check(STATE, ..., state_body_of(m)) in one function: on a stream of
-    # genuine, forged, replayed, stale and foreign states both give the same answers in turn.
+def test_the_check_over_the_received_bytes_is_the_check_of_the_fields_encoded():
+    # Verifier.state(m, data) hashes a slice of the bytes received; without them it encodes the
+    # fields again; check(STATE, ...) of those bytes is the general check. On a stream of
+    # genuine, forged, replayed, stale and foreign states, some with a field's byte changed and
+    # some with padding that is not zero, all three give the same answers in turn.
     key, other = new_key('t', 0, 19), new_key('t', 0, 19)
     rng = random.Random(5)
     stream = []
-    for k in range(200):
+    for k in range(300):
         robot = rng.choice([0, 3, 19, 20, 2**32 - 1])
         start = NOW + rng.choice([-70_000_000, -11_000_000, 0, 1, 2]) + k
         sign = rng.choice([signer(key, start), signer(other, start), Signer(None)])
-        m = decode_agent_state(sign.state(rng.uniform(0, 1e4), rng.choice(['world', 'w']),
-                                          robot, f'robot_{robot}', rng.randrange(2**64),
-                                          *(rng.uniform(-9, 9) for _ in range(6)),
-                                          rng.random() < 0.5))
-        if rng.random() < 0.2:
-            m = m._replace(y=m.y + 1e-9)
-        stream.append(m)
+        data = bytearray(sign.state(rng.uniform(0, 1e4), rng.choice(['world', 'w']), robot,
+                                    f'robot_{robot}', rng.randrange(2**64),
+                                    *(rng.uniform(-9, 9) for _ in range(6)),
+                                    rng.random() < 0.5))
+        change = rng.random()
+        if change < 0.15:
+            data[-24 - 7 - 8] ^= 1 << rng.randrange(8)     # a byte of the radius
+        elif change < 0.3:
+            data[-24 - rng.randrange(1, 8)] = 0xaa          # padding after impersonated
+        stream.append(bytes(data))
         if rng.random() < 0.3:
             stream.append(stream[rng.randrange(len(stream))])   # a replay
-    fast, general = (Verifier(key, clock=clock(NOW)) for _ in range(2))
-    answers = [(fast.state(m), general.check(auth.STATE, m.robot_id, m.sequence, m.tag,
-                                              auth.state_body_of(m))) for m in stream]
-    assert all(a == b for a, b in answers)
-    assert {a for a, _ in answers} == {None, UNSIGNED, WRONG_TAG, OUTSIDE_TEAM, STALE, REPLAYED}
-    assert fast.last == general.last
+    over_bytes, over_fields, general = (Verifier(key, clock=clock(NOW)) for _ in range(3))
+    answers = []
+    for data in stream:
+        m = decode_agent_state(data)
+        answers.append((over_bytes.state(m, data), over_fields.state(m), general.check(
+            auth.STATE, m.robot_id, m.sequence, m.tag, auth.encoded_state(m)[4:-24])))
+    assert all(a == b == c for a, b, c in answers)
+    assert {a for a, _, _ in answers} == {None, UNSIGNED, WRONG_TAG, OUTSIDE_TEAM, STALE,
+                                          REPLAYED}
+    assert over_bytes.last == over_fields.last == general.last
 
 
 def test_a_recording_of_an_earlier_run_is_refused_even_within_the_minute():
@@ -183,26 +196,27 @@ def test_the_tag_covers_the_fields_not_the_framing():
     big.extend(struct.pack('>Q', msg.sequence) + msg.tag)
     decoded = _state(_Reader(bytes(big), '>'))
     assert decoded == msg
+    assert Verifier(key, clock=clock()).state(decoded, bytes(big)) is None
     assert Verifier(key, clock=clock()).state(decoded) is None
+    # The same bytes marked little endian are no AgentState signed by the team.
+    relabelled = b'\x00\x01' + bytes(big)[2:]
+    wrong = decode_agent_state(relabelled)
+    assert wrong is None or Verifier(key, clock=clock()).state(wrong, relabelled) == WRONG_TAG
 
 
 def test_a_tag_is_keyed_blake2b_of_the_canonical_bytes_as_documented():
     """The tag, written out from the module docstring with the standard library's BLAKE2b (the
     key copies a BLAKE2b keyed once), for a signed state and for secrets of any usable length;
-    the HMAC-SHA256 tags of the first version verify only where bags are read (legacy).
+    the tags of version 1 (the fields packed) and of the first version (HMAC-SHA256) verify
+    only where bags are read (legacy).
     """
     key = new_key('t', 0, 19)
-    msg = decode_agent_state(state(signer(key)))
-
-    def text(s):
-        return struct.pack('<I', len(s.encode())) + s.encode()
-
-    body = (struct.pack('<iI', msg.sec, msg.nanosec) + text(msg.frame_id) +
-            struct.pack('<I', msg.robot_id) + text(msg.name) +
-            struct.pack('<Q6d?', msg.tick, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius,
-                        msg.impersonated))
+    data = state(signer(key))
+    msg = decode_agent_state(data)
     head = struct.pack('<IQ', msg.robot_id, msg.sequence)
-    assert msg.tag == hashlib.blake2b(auth.STATE + head + body, key=key.secret,
+    # version 2: the serialized message from the encapsulation header to the sequence
+    assert data[-24:] == struct.pack('<Q', msg.sequence) + msg.tag
+    assert msg.tag == hashlib.blake2b(auth.STATE + head + data[4:-24], key=key.secret,
                                       digest_size=16).digest()
     for size in (16, 32, 64):
         other = auth.TeamKey('t', 0, 19, os.urandom(size))
@@ -214,13 +228,28 @@ def test_a_tag_is_keyed_blake2b_of_the_canonical_bytes_as_documented():
     for size in (0, 15, 65):   # no key (an unkeyed hash is no MAC), or more than BLAKE2b takes
         with pytest.raises(ValueError, match='16 to 64 bytes'):
             auth.TeamKey('t', 0, 19, os.urandom(size))
-    # A state signed as the first version did: refused live, taken from a bag.
-    old = msg._replace(tag=hmac.digest(key.secret, auth.STATE + head + body, 'sha256')[:16])
-    assert Verifier(key, clock=clock()).state(old) == WRONG_TAG
-    assert Verifier(key, clock=clock(), legacy=True).state(old) is None
-    assert Verifier(key, clock=clock(), legacy=True).state(old._replace(x=0.0)) == WRONG_TAG
-    assert not key.verifies(auth.STATE, msg.robot_id, msg.sequence, old.tag, body)
-    assert key.verifies(auth.STATE, msg.robot_id, msg.sequence, old.tag, body, legacy=True)
+
+    def text(s):
+        return struct.pack('<I', len(s.encode())) + s.encode()
+
+    body = (struct.pack('<iI', msg.sec, msg.nanosec) + text(msg.frame_id) +
+            struct.pack('<I', msg.robot_id) + text(msg.name) +
+            struct.pack('<Q6d?', msg.tick, msg.x, msg.y, msg.theta, msg.v, msg.w, msg.radius,
+                        msg.impersonated))
+    assert body == auth.state_body_of(msg)
+    # States signed as version 1 and as the first version did: refused live, taken from a bag.
+    for tag in (hashlib.blake2b(auth.STATE_V1 + head + body, key=key.secret,
+                                digest_size=16).digest(),
+                hmac.digest(key.secret, auth.STATE_V1 + head + body, 'sha256')[:16]):
+        old = msg._replace(tag=tag)
+        assert Verifier(key, clock=clock()).state(old) == WRONG_TAG
+        assert Verifier(key, clock=clock(), legacy=True).state(old) is None
+        assert Verifier(key, clock=clock(), legacy=True).state(old._replace(x=0.0)) == \
+            WRONG_TAG
+        assert key.authentic(auth.STATE, msg.robot_id, old, legacy=True)
+        assert not key.authentic(auth.STATE, msg.robot_id, old)
+    assert not key.verifies(auth.STATE_V1, msg.robot_id, msg.sequence, old.tag, body)
+    assert key.verifies(auth.STATE_V1, msg.robot_id, msg.sequence, old.tag, body, legacy=True)
 
 
 def test_sequences_grow_across_a_restart_without_stored_state():
@@ -245,6 +274,11 @@ def test_statuses_torques_and_odometry_tags_verify_and_forgeries_do_not():
         max_neighbour_age=0.0, density_stamp=1.5, density_changes=2, impersonations=0,
         suspect_robots=(5,), rejected_unauthenticated=2, rejected_implausible=1,
         odometry_writers=1)
+    over_bytes = Verifier(key, clock=clock())
+    assert over_bytes.status(decode_status(status), status) is None
+    assert over_bytes.status(decode_status(status), status) == REPLAYED
+    flipped = status[:-30] + bytes([status[-30] ^ 1]) + status[-29:]   # odometry_writers
+    assert over_bytes.status(decode_status(flipped), flipped) == WRONG_TAG
     assert verifier.status(decode_status(status)) is None
     assert verifier.status(decode_status(status)) == REPLAYED
     assert verifier.status(decode_status(status)._replace(suspect_robots=())) == WRONG_TAG
@@ -252,7 +286,10 @@ def test_statuses_torques_and_odometry_tags_verify_and_forgeries_do_not():
     assert verifier.status(decode_status(status)._replace(density_changes=3)) == WRONG_TAG
     assert verifier.status(decode_status(status)._replace(density_stamp=1.0)) == WRONG_TAG
     assert verifier.status(decode_status(status)._replace(sequence=NOW + 99)) == WRONG_TAG
-    torques = decode_wheel_torques(sign.torques(4, 2.0, 'robot_4/base_link', 0.5, -0.5))
+    torque_bytes = sign.torques(4, 2.0, 'robot_4/base_link', 0.5, -0.5)
+    torques = decode_wheel_torques(torque_bytes)
+    assert Verifier(key, clock=clock()).torques(4, torques, torque_bytes) is None
+    assert Verifier(key, clock=clock()).torques(5, torques, torque_bytes) == WRONG_TAG
     assert verifier.torques(4, torques) is None
     assert verifier.torques(5, torques) == WRONG_TAG              # another robot's topic
     odom = decode_odometry(encode_odometry(2.0, 'world', 'robot_4/base_link', 1.0, 1.0, 0.0,
@@ -475,13 +512,14 @@ def test_an_own_echo_is_passed_over_unread_and_a_replay_of_an_older_one_stays_re
     sent = state(sign, x=1.0, y=1.0, stamp=2.0)
     intake.remember_own(2.0, intake.own, sent, sign.sequencer.last)
     read = []
-    intake.on_state = lambda msg, now_us=None: read.append((msg, now_us))
+    intake.on_state = lambda msg, now_us=None, data=None: read.append((msg, now_us, data))
     intake.unread = [sent, older]
     intake.read_states()
-    assert [m.stamp for m, _ in read] == [1.5]          # the echo was passed over
+    assert [m.stamp for m, _, _ in read] == [1.5]       # the echo was passed over
     assert read[0][1] == intake.verifier.clock()        # checked at the verifier's clock
-    read = [m for m, _ in read]
-    forged, replayed = verify_state(intake.verifier, read[0])
+    assert read[0][2] == older                          # over the bytes received
+    read = [m for m, _, _ in read]
+    forged, replayed = verify_state(intake.verifier, read[0], data=older)
     assert (forged, replayed) == (None, True)
     assert intake.own_state(neighbour_state(read[0]), replayed) is None
     assert intake.impersonations == 0

@@ -17,6 +17,7 @@ from coverage_agents.messages.wire import (
     _Reader,
     _robot_stamp,
     _status,
+    _tags,
     decode_agent_state,
     decode_odometry,
     decode_status,
@@ -201,7 +202,9 @@ def test_encoded_tags_are_rclpys_and_decode(seed):
         if ids.index(i) == k:
             assert d.tag_of(i) == tags[16 * k:16 * k + 16]
     assert d.tag_of(2**33) is None
-    # a tag count that does not match the robots is malformed
+    assert d == _tags(_Reader(encoded, '<'))      # the fast path is the generic reader's
+    # every truncation is malformed, and a tag count that does not match the robots
+    assert all(decode_tags(encoded[:k]) is None for k in range(len(encoded)))
     m.tags = list(tags) + [0]
     assert decode_tags(serialize_message(m)) is None
 

@@ -11,18 +11,28 @@ digest of TAG_BYTES bytes
 
     BLAKE2b-128(key = secret; kind || robot id (u32) || sequence (u64) || canonical body)
 
-where ``kind`` names the message type (and the version of its canonical form) and the
-canonical body packs the message's fields little-endian, without alignment padding, strings
-as a u32 byte count and their UTF-8 bytes (no NUL): the tag covers what the message says,
-not how DDS framed it (a big-endian sender, or one whose serializer leaves the CDR padding
-uninitialised, signs the same bytes).
+where ``kind`` names the message type and the version of its canonical body. The canonical
+body says what the message says, not how a sender framed it:
+
+- AgentState, CoverageStatus and WheelTorques, which end with their sequence and tag
+  (version 2): the message's little-endian CDR serialization as
+  :mod:`coverage_agents.messages.wire` writes it (padding zero), from the end of the 4-byte
+  encapsulation header to the sequence (the last wire.SIGNATURE_BYTES bytes excluded). A
+  sender signs the bytes it sends, and a receiver of a sender like ours hashes a slice of
+  the bytes it received: no field is packed twice. A message framed otherwise (big endian,
+  padding not zero) is verified over its fields encoded so (:meth:`TeamKey.authentic`).
+- nav_msgs/Odometry, geometry_msgs/PoseStamped and TwistStamped (tagged in a
+  coverage_msgs/Tags beside them) and coverage_msgs/Density (version 1): the fields packed
+  little-endian without alignment padding, strings as a u32 byte count and their UTF-8
+  bytes (no NUL) (:func:`odometry_body` and its kin).
 
 Keyed BLAKE2b is a MAC in itself (no HMAC construction is needed around it) and costs one
 hash where HMAC-SHA256, which MAVLink uses, costs two and twice the Python calls: 1.9 us a tag
-instead of 3.4, at 20 checks an agent makes a tick. Bags recorded with the HMAC-SHA256 tags
-of the first version (the first TAG_BYTES bytes of HMAC-SHA256(secret, the same bytes)) are still
-read: the analysis of a bag verifies with ``legacy=True`` (:meth:`TeamKey.verifies`); live
-receivers take only BLAKE2b tags.
+instead of 3.4, at 20 checks an agent makes a tick. Bags recorded with earlier tags are still
+read (``legacy=True``, the analysis of a bag): the version-1 bodies of the three messages
+above (:func:`state_body` and its kin, kinds STATE_V1 ...), and the HMAC-SHA256 tags of the
+first version (the first TAG_BYTES bytes of HMAC-SHA256(secret, the version-1 bytes)); live
+receivers take only the current tags.
 
 A receiver rejects (:class:`Verifier`) a message that is unsigned, whose tag does not
 verify, whose robot is outside the key's team, whose sequence is further than
@@ -49,6 +59,8 @@ from typing import Any, Generic, TypeVar
 
 from coverage_agents.messages.ros_math import split_seconds
 from coverage_agents.messages.wire import (
+    LITTLE_ENDIAN,
+    SIGNATURE_BYTES,
     OdometryFields,
     StateFields,
     StatusFields,
@@ -77,14 +89,15 @@ SEQUENCE_WINDOW_US = 60_000_000
 #: any state is sent.)
 FIRST_SEEN_GRACE_US = 10_000_000
 
-#: Robots whose frame and name the canonical bodies remember (a key's team may be larger).
-MAX_SENDERS = 4096
-
 #: The message kinds, each with the version of its canonical body (NUL-terminated: no kind
 #: is a prefix of another).
-STATE = b'coverage_msgs/AgentState/1\x00'
-STATUS = b'coverage_msgs/CoverageStatus/1\x00'
-TORQUES = b'coverage_msgs/WheelTorques/1\x00'
+STATE = b'coverage_msgs/AgentState/2\x00'
+STATUS = b'coverage_msgs/CoverageStatus/2\x00'
+TORQUES = b'coverage_msgs/WheelTorques/2\x00'
+#: The version-1 kinds of the same messages (their fields packed: bags recorded with them).
+STATE_V1 = b'coverage_msgs/AgentState/1\x00'
+STATUS_V1 = b'coverage_msgs/CoverageStatus/1\x00'
+TORQUES_V1 = b'coverage_msgs/WheelTorques/1\x00'
 TWIST = b'geometry_msgs/TwistStamped/1\x00'
 ODOMETRY = b'nav_msgs/Odometry/1\x00'
 POSE = b'geometry_msgs/PoseStamped/1\x00'
@@ -117,7 +130,7 @@ _HEAD = struct.Struct('<IQ')         # robot id, sequence
 _STAMP = struct.Struct('<iI')        # sec, nanosec
 _U32 = struct.Struct('<I')
 _STATE_TAIL = struct.Struct('<Q6d?')
-_STATE_HEAD = struct.Struct(f'<{len(STATE)}sIQiI')   # kind, robot id, sequence, stamp
+_STATE_HEAD = struct.Struct(f'<{len(STATE)}sIQ')   # kind, robot id, sequence
 _TORQUES = struct.Struct('<2d')
 _SIX = struct.Struct('<6d')
 _ODOMETRY = struct.Struct('<13d')
@@ -170,6 +183,37 @@ class TeamKey:
         mac = self._mac.copy()
         mac.update(kind + _HEAD.pack(robot_id, sequence) + body)
         return mac.digest()
+
+    def serialized_tag(self, kind: bytes, robot_id: int, sequence: int, data: bytes) -> bytes:
+        """The tag of a serialized AgentState, CoverageStatus or WheelTorques of ``kind``
+        (version 2, module docstring): over ``data`` from the end of its encapsulation header
+        to its sequence.
+        """
+        mac = self._mac.copy()
+        mac.update(kind + _HEAD.pack(robot_id, sequence))
+        mac.update(memoryview(data)[4:-SIGNATURE_BYTES])
+        return mac.digest()
+
+    def authentic(self, kind: bytes, robot_id: int, m: Any, data: bytes | None = None,
+                  legacy: bool = False) -> bool:
+        """True when the tag of ``m``, the decoded fields of an AgentState, CoverageStatus or
+        WheelTorques (``kind`` STATE, STATUS or TORQUES) of robot ``robot_id``, verifies: over
+        ``data``, the bytes ``m`` was decoded from, when they are given and little endian;
+        else, or when that fails, over ``m`` encoded as wire encodes it (a sender that framed
+        it otherwise); with ``legacy`` also a version-1 or first-version tag (old bags). No
+        sequence check (that is :class:`Verifier`'s).
+        """
+        sequence, tag = m.sequence, m.tag
+        if data is not None and data[:2] == LITTLE_ENDIAN and hmac.compare_digest(
+                self.serialized_tag(kind, robot_id, sequence, data), tag):
+            return True
+        encoded, old_kind, old_body = _SIGNED[kind]
+        canonical = encoded(m)
+        if canonical != data and hmac.compare_digest(
+                self.serialized_tag(kind, robot_id, sequence, canonical), tag):
+            return True
+        return legacy and self.verifies(old_kind, robot_id, sequence, tag, old_body(m),
+                                        legacy=True)
 
     def legacy_tag(self, kind: bytes, robot_id: int, sequence: int, body: bytes) -> bytes:
         """The tag of the first version (bags recorded with it): the first TAG_BYTES bytes of
@@ -339,13 +383,16 @@ class Verifier:
         self.oldest_first = (clock() if start_us is None else start_us) - FIRST_SEEN_GRACE_US
         self.last: dict[tuple[bytes, int], int] = {}
 
-    def state(self, m: StateFields, now_us: int | None = None) -> str | None:
-        """:meth:`check` of a decoded coverage_msgs/AgentState.
+    def state(self, m: StateFields, data: bytes | None = None,
+              now_us: int | None = None) -> str | None:
+        """:meth:`check` of a decoded coverage_msgs/AgentState ``m``; ``data``: the bytes it
+        was decoded from, if the caller has them (its tag is then checked over them,
+        :meth:`TeamKey.authentic`). A receiver that checks a batch of states passes the
+        batch's ``now_us`` (reading the clock is a fifth of a check).
 
-        The same steps as ``check(STATE, ..., state_body_of(m))`` in one function (an agent
-        checks every team mate's state of every tick: 19 a tick at N = 20; test_auth checks
-        it against :meth:`check`). A receiver that checks a batch of states passes the batch's
-        ``now_us`` (reading the clock is a fifth of a check).
+        The steps of :meth:`_signed` in one function, the tag over little-endian bytes
+        inlined (an agent checks every team mate's state of every tick: 19 a tick at N = 20;
+        test_auth checks it against the general check).
         """
         sequence, tag, robot_id = m.sequence, m.tag, m.robot_id
         if sequence == 0 and tag == ZERO_TAG:
@@ -353,25 +400,42 @@ class Verifier:
         key = self.key
         if not key.first <= robot_id <= key.last:
             return OUTSIDE_TEAM
-        mac = key._mac.copy()
-        mac.update(_STATE_HEAD.pack(STATE, robot_id, sequence, m.sec, m.nanosec))
-        mac.update(_sender(m.frame_id, robot_id, m.name))
-        mac.update(_STATE_TAIL.pack(m.tick, m.x, m.y, m.theta, m.v, m.w, m.radius,
-                                    m.impersonated))
-        if not hmac.compare_digest(mac.digest(), tag) and not (
-                self.legacy and hmac.compare_digest(
-                    key.legacy_tag(STATE, robot_id, sequence, state_body_of(m)), tag)):
+        if data is not None and data[:2] == LITTLE_ENDIAN:
+            mac = key._mac.copy()
+            mac.update(_STATE_HEAD.pack(STATE, robot_id, sequence))
+            mac.update(memoryview(data)[4:-SIGNATURE_BYTES])
+            authentic = hmac.compare_digest(mac.digest(), tag)
+        else:
+            authentic = False
+        if not authentic and not key.authentic(STATE, robot_id, m, data, self.legacy):
             return WRONG_TAG
         return self._in_order(STATE, robot_id, sequence, False, now_us)
 
-    def status(self, m: StatusFields, now_us: int | None = None) -> str | None:
-        """:meth:`check` of a decoded coverage_msgs/CoverageStatus."""
-        return self.check(STATUS, m.robot_id, m.sequence, m.tag, status_body_of(m), now_us)
+    def status(self, m: StatusFields, data: bytes | None = None,
+               now_us: int | None = None) -> str | None:
+        """:meth:`check` of a decoded coverage_msgs/CoverageStatus (as :meth:`state`)."""
+        return self._signed(STATUS, m.robot_id, m, data, now_us)
 
-    def torques(self, robot_id: int, m: TorqueFields) -> str | None:
-        """:meth:`check` of a decoded coverage_msgs/WheelTorques of robot ``robot_id``."""
-        return self.check(TORQUES, robot_id, m.sequence, m.tag,
-                          torques_body(m.sec, m.nanosec, m.frame_id, m.right, m.left))
+    def torques(self, robot_id: int, m: TorqueFields, data: bytes | None = None) -> str | None:
+        """:meth:`check` of a decoded coverage_msgs/WheelTorques of robot ``robot_id`` (as
+        :meth:`state`).
+        """
+        return self._signed(TORQUES, robot_id, m, data, None)
+
+    def _signed(self, kind: bytes, robot_id: int, m: Any, data: bytes | None,
+                now_us: int | None) -> str | None:
+        """:meth:`check` of a message that carries its sequence and tag (STATE, STATUS,
+        TORQUES).
+        """
+        sequence = m.sequence
+        if sequence == 0 and m.tag == ZERO_TAG:
+            return UNSIGNED
+        key = self.key
+        if not key.first <= robot_id <= key.last:
+            return OUTSIDE_TEAM
+        if not key.authentic(kind, robot_id, m, data, self.legacy):
+            return WRONG_TAG
+        return self._in_order(kind, robot_id, sequence, False, now_us)
 
     def density(self, m: Any) -> str | None:
         """:meth:`check` of a coverage_msgs/Density (an rclpy message or one deserialized
@@ -450,34 +514,20 @@ def _text(value: str) -> bytes:
     return out
 
 
-#: Per robot id, the frame and name of its newest AgentState signed or checked, and their
-#: canonical bytes (at most MAX_SENDERS robots).
-_SENDERS: dict[int, tuple[str, str, bytes]] = {}
-
-
-def _sender(frame_id: str, robot_id: int, name: str) -> bytes:
-    """The canonical bytes of an AgentState's frame, robot id and name (the same in every
-    state of a robot: remembered per robot id, found by two string comparisons).
-    """
-    known = _SENDERS.get(robot_id)
-    if known is not None and known[0] == frame_id and known[1] == name:
-        return known[2]
-    out = _text(frame_id) + _U32.pack(robot_id) + _text(name)
-    if known is not None or len(_SENDERS) < MAX_SENDERS:
-        _SENDERS[robot_id] = (frame_id, name, out)
-    return out
-
-
 def state_body(sec: int, nanosec: int, frame_id: str, robot_id: int, name: str, tick: int,
                x: float, y: float, theta: float, v: float, w: float, radius: float,
                impersonated: bool) -> bytes:
-    """The canonical bytes of a coverage_msgs/AgentState (every field but sequence and tag)."""
-    return _STAMP.pack(sec, nanosec) + _sender(frame_id, robot_id, name) + \
+    """The version-1 canonical bytes of a coverage_msgs/AgentState (every field but sequence
+    and tag, packed): bags recorded with STATE_V1 tags.
+    """
+    return _STAMP.pack(sec, nanosec) + _text(frame_id) + _U32.pack(robot_id) + _text(name) + \
         _STATE_TAIL.pack(tick, x, y, theta, v, w, radius, impersonated)
 
 
 def torques_body(sec: int, nanosec: int, frame_id: str, right: float, left: float) -> bytes:
-    """The canonical bytes of a coverage_msgs/WheelTorques (but sequence and tag)."""
+    """The version-1 canonical bytes of a coverage_msgs/WheelTorques (but sequence and tag,
+    packed): bags recorded with TORQUES_V1 tags.
+    """
     return _STAMP.pack(sec, nanosec) + _text(frame_id) + _TORQUES.pack(right, left)
 
 
@@ -513,9 +563,9 @@ def status_body(*, sec: int, nanosec: int, frame_id: str, robot_id: int, tick: i
                 suspect_robots: Sequence[int],
                 rejected_unauthenticated: int, rejected_implausible: int,
                 odometry_writers: int) -> bytes:
-    """The canonical bytes of a coverage_msgs/CoverageStatus (but sequence and tag): the
-    cell's vertices as float32 x, y (as the message stores them; their z is 0), the
-    centroid's z 0.
+    """The version-1 canonical bytes of a coverage_msgs/CoverageStatus (but sequence and
+    tag, packed; bags recorded with STATUS_V1 tags): the cell's vertices as float32 x, y (as
+    the message stores them; their z is 0), the centroid's z 0.
     """
     vertices = struct.pack(f'<I{2 * len(polygon)}f', len(polygon),
                            *(c for point in polygon for c in point))
@@ -536,20 +586,54 @@ def state_body_of(m: StateFields) -> bytes:
                       m.theta, m.v, m.w, m.radius, m.impersonated)
 
 
+def _status_fields(m: StatusFields) -> dict[str, Any]:
+    """The fields of a decoded CoverageStatus but its stamp, sequence and tag: the keyword
+    arguments :func:`status_body` and :func:`encode_coverage_status` share.
+    """
+    fields = m._asdict()
+    for name in ('stamp', 'sec', 'nanosec', 'sequence', 'tag'):
+        del fields[name]
+    return fields
+
+
 def status_body_of(m: StatusFields) -> bytes:
     """:func:`status_body` of a decoded CoverageStatus."""
-    return status_body(
-        sec=m.sec, nanosec=m.nanosec, frame_id=m.frame_id, robot_id=m.robot_id, tick=m.tick,
-        polygon=m.polygon, cell_mass=m.cell_mass, centroid=m.centroid,
-        position_error=m.position_error, cell_cost=m.cell_cost,
-        neighbour_count=m.neighbour_count, cell_exact=m.cell_exact, v_desired=m.v_desired,
-        w_desired=m.w_desired, repulsing_neighbours=m.repulsing_neighbours,
-        compute_time=m.compute_time, rejected_messages=m.rejected_messages,
-        braking=m.braking, step_interval=m.step_interval,
-        max_neighbour_age=m.max_neighbour_age, density_stamp=m.density_stamp,
-        density_changes=m.density_changes, impersonations=m.impersonations,
-        suspect_robots=m.suspect_robots, rejected_unauthenticated=m.rejected_unauthenticated,
-        rejected_implausible=m.rejected_implausible, odometry_writers=m.odometry_writers)
+    return status_body(sec=m.sec, nanosec=m.nanosec, **_status_fields(m))
+
+
+def torques_body_of(m: TorqueFields) -> bytes:
+    """:func:`torques_body` of decoded WheelTorques."""
+    return torques_body(m.sec, m.nanosec, m.frame_id, m.right, m.left)
+
+
+def encoded_state(m: StateFields) -> bytes:
+    """A decoded AgentState encoded again as wire encodes it (version 2's canonical form)."""
+    return encode_agent_state((m.sec, m.nanosec), m.frame_id, m.robot_id, m.name, m.tick, m.x,
+                              m.y, m.theta, m.v, m.w, m.radius, m.impersonated, m.sequence,
+                              m.tag)
+
+
+def encoded_status(m: StatusFields) -> bytes:
+    """A decoded CoverageStatus encoded again as wire encodes it (version 2's canonical
+    form: the vertices' and the centroid's z 0).
+    """
+    return encode_coverage_status(stamp=(m.sec, m.nanosec), sequence=m.sequence, tag=m.tag,
+                                  **_status_fields(m))
+
+
+def encoded_torques(m: TorqueFields) -> bytes:
+    """Decoded WheelTorques encoded again as wire encodes them (version 2's canonical form)."""
+    return encode_wheel_torques((m.sec, m.nanosec), m.frame_id, m.right, m.left, m.sequence,
+                                m.tag)
+
+
+#: Per kind of a message that carries its sequence and tag: its fields encoded (version 2),
+#: its version-1 kind and its version-1 body (:meth:`TeamKey.authentic`).
+_SIGNED: dict[bytes, tuple[Callable[[Any], bytes], bytes, Callable[[Any], bytes]]] = {
+    STATE: (encoded_state, STATE_V1, state_body_of),
+    STATUS: (encoded_status, STATUS_V1, status_body_of),
+    TORQUES: (encoded_torques, TORQUES_V1, torques_body_of),
+}
 
 
 def odometry_body_of(m: OdometryFields) -> bytes:
@@ -596,29 +680,41 @@ class Signer:
         self.sequencer = sequencer or Sequencer()
 
     def _sign(self, kind: bytes, robot_id: int, body: Callable[[], bytes]) -> tuple[int, bytes]:
+        """(sequence, tag) of a message of ``kind`` with the (version-1) canonical ``body``."""
         if self.key is None:
             return 0, ZERO_TAG
         sequence = self.sequencer.next()
         return sequence, self.key.tag(kind, robot_id, sequence, body())
 
+    def _signed(self, kind: bytes, robot_id: int,
+                encode: Callable[[int, bytes], bytes]) -> bytes:
+        """``encode(sequence, tag)``, a serialized message that ends with them, signed: encoded
+        with the next sequence and a zero tag, whose bytes the tag then covers and replaces.
+        """
+        if self.key is None:
+            return encode(0, ZERO_TAG)
+        sequence = self.sequencer.next()
+        data = encode(sequence, ZERO_TAG)
+        return data[:-TAG_BYTES] + self.key.serialized_tag(kind, robot_id, sequence, data)
+
     def state(self, stamp: float, frame_id: str, robot_id: int, name: str, tick: int,
               x: float, y: float, theta: float, v: float, w: float, radius: float,
               impersonated: bool) -> bytes:
-        """A signed coverage_msgs/AgentState."""
-        sec, nanosec = split_seconds(stamp)
-        sequence, tag = self._sign(STATE, robot_id, lambda: state_body(
-            sec, nanosec, frame_id, robot_id, name, tick, x, y, theta, v, w, radius,
-            impersonated))
-        return encode_agent_state(stamp, frame_id, robot_id, name, tick, x, y, theta, v, w,
-                                  radius, impersonated, sequence, tag)
+        """A signed coverage_msgs/AgentState (:meth:`_signed`, inlined: one a tick)."""
+        key = self.key
+        if key is None:
+            return encode_agent_state(stamp, frame_id, robot_id, name, tick, x, y, theta, v, w,
+                                      radius, impersonated, 0, ZERO_TAG)
+        sequence = self.sequencer.next()
+        data = encode_agent_state(stamp, frame_id, robot_id, name, tick, x, y, theta, v, w,
+                                  radius, impersonated, sequence, ZERO_TAG)
+        return data[:-TAG_BYTES] + key.serialized_tag(STATE, robot_id, sequence, data)
 
     def torques(self, robot_id: int, stamp: float, frame_id: str, right: float,
                 left: float) -> bytes:
         """Signed coverage_msgs/WheelTorques of robot ``robot_id``."""
-        sec, nanosec = split_seconds(stamp)
-        sequence, tag = self._sign(TORQUES, robot_id,
-                                   lambda: torques_body(sec, nanosec, frame_id, right, left))
-        return encode_wheel_torques(stamp, frame_id, right, left, sequence, tag)
+        return self._signed(TORQUES, robot_id, lambda sequence, tag: encode_wheel_torques(
+            stamp, frame_id, right, left, sequence, tag))
 
     def twist(self, robot_id: int, stamp: float, frame_id: str, v: float,
               w: float) -> tuple[bytes, bytes | None]:
@@ -657,13 +753,11 @@ class Signer:
 
     def status(self, stamp: float, **fields: Any) -> bytes:
         """A signed coverage_msgs/CoverageStatus: ``fields`` are the keyword arguments of
-        :func:`encode_coverage_status` but stamp, sequence and tag (the tag covers the
-        vertices as float32, as the message stores them and the receiver reads them).
+        :func:`encode_coverage_status` but stamp, sequence and tag.
         """
-        sec, nanosec = split_seconds(stamp)
-        sequence, tag = self._sign(STATUS, int(fields['robot_id']), lambda: status_body(
-            sec=sec, nanosec=nanosec, **fields))
-        return encode_coverage_status(stamp=stamp, sequence=sequence, tag=tag, **fields)
+        return self._signed(STATUS, int(fields['robot_id']), lambda sequence, tag:
+                            encode_coverage_status(stamp=stamp, sequence=sequence, tag=tag,
+                                                   **fields))
 
 
 # -- messages of a standard type, with their tags beside them -------------------------------------

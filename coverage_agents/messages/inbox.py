@@ -37,14 +37,15 @@ class Inbox(Generic[_M]):
     """Each robot's messages of one topic as received, read newest first (:meth:`take`).
 
     ``decode`` gives the fields of a message's bytes (None: malformed), ``check`` why to refuse
-    decoded fields (None: take them; with the team's key, :meth:`Verifier.state` or
-    :meth:`Verifier.status`), or is None to take every well-formed one. ``what`` names the
-    message in a refusal ('agent state'). ``team``: the number of robots (ids 0 .. team - 1; a
-    message of another id is dropped on arrival), or 0 when unknown.
+    decoded fields and the bytes they came from (None: take them; with the team's key,
+    :meth:`Verifier.state` or :meth:`Verifier.status`), or is None to take every well-formed
+    one. ``what`` names the message in a refusal ('agent state'). ``team``: the number of
+    robots (ids 0 .. team - 1; a message of another id is dropped on arrival), or 0 when
+    unknown.
     """
 
     def __init__(self, decode: Callable[[bytes], _M | None],
-                 check: Callable[[_M], str | None] | None, what: str, team: int = 0,
+                 check: Callable[[_M, bytes], str | None] | None, what: str, team: int = 0,
                  per_robot: int = PER_ROBOT) -> None:
         self.decode = decode
         self.check = check
@@ -85,7 +86,7 @@ class Inbox(Generic[_M]):
                 if fields is None or fields.robot_id != robot:
                     refused.append(f'malformed {self.what} ({len(data)} bytes)')
                     continue
-                reason = self.check(fields) if self.check is not None else None
+                reason = self.check(fields, data) if self.check is not None else None
                 if reason is not None:
                     refused.append(f'{self.what} of robot {robot}: {reason}')
                     continue

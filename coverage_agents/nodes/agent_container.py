@@ -116,11 +116,11 @@ class AgentContainer(Node):
         msg = decode_agent_state(data)
         if not self.shared:
             for agent in self.agents:
-                agent.on_state(msg)
+                agent.on_state(msg, data=data)
             return None
         if msg is None:
             return self.reject(f'malformed agent state ({len(data)} bytes)', 'malformed')
-        forged, replayed = verify_state(self.verifier, msg)
+        forged, replayed = verify_state(self.verifier, msg, data=data)
         if forged is not None:
             return self.reject(forged, AUTH)
         problem = received_state_problem(msg, self.frame_id, self.bounds, self.team_max)

@@ -39,17 +39,18 @@ OWN_ECHO_TICKS = 200
 UNREAD_LIMIT = 1024
 
 
-def verify_state(verifier: Verifier | None, msg: StateFields,
-                 now_us: int | None = None) -> tuple[str | None, bool]:
+def verify_state(verifier: Verifier | None, msg: StateFields, now_us: int | None = None,
+                 data: bytes | None = None) -> tuple[str | None, bool]:
     """(why to reject it, or None; whether it is a replay) of a received state, by its tag
     (without authentication: nothing to reject) at the receiver's clock ``now_us`` (default
-    now). A replay, an authentic state not newer than the last one accepted of its robot, is
-    not rejected here: of a suspect robot, or with this robot's own id, it tells something
+    now); ``data``: the bytes ``msg`` was decoded from (:meth:`Verifier.state`). A replay, an
+    authentic state not newer than the last one accepted of its robot, is not rejected here:
+    of a suspect robot, or with this robot's own id, it tells something
     (:meth:`NeighbourTable.admit`).
     """
     if verifier is None:
         return None, False
-    reason = verifier.state(msg, now_us)
+    reason = verifier.state(msg, data, now_us)
     if reason == REPLAYED:
         return None, True
     return (None if reason is None else
@@ -129,20 +130,21 @@ class NeighbourIntake:
         try:
             for data in unread:
                 if data not in own_sent:
-                    self.on_state(decode_agent_state(data), now_us)
+                    self.on_state(decode_agent_state(data), now_us, data)
         finally:
             self.reading = False
 
-    def on_state(self, msg: StateFields | None, now_us: int | None = None) -> None:
-        """A neighbour's state (decoded by :func:`decode_agent_state`; None: the bytes were
-        not an AgentState): keep the newest valid one per robot. The checks every receiver
-        makes are :func:`verify_state` (with authentication, first; ``now_us`` the receiver's
-        clock, default now) and :func:`received_state_problem`; then this robot's own (its
-        id, its clock), the fault injection, and :meth:`accept`.
+    def on_state(self, msg: StateFields | None, now_us: int | None = None,
+                 data: bytes | None = None) -> None:
+        """A neighbour's state (decoded by :func:`decode_agent_state` from ``data``; None: the
+        bytes were not an AgentState): keep the newest valid one per robot. The checks every
+        receiver makes are :func:`verify_state` (with authentication, first; ``now_us`` the
+        receiver's clock, default now) and :func:`received_state_problem`; then this robot's
+        own (its id, its clock), the fault injection, and :meth:`accept`.
         """
         if msg is None:
             return self.reject('malformed agent state', 'malformed')
-        forged, replayed = verify_state(self.verifier, msg, now_us)
+        forged, replayed = verify_state(self.verifier, msg, now_us, data)
         if forged is not None:
             return self.reject(forged, AUTH)
         problem = received_state_problem(msg, self.config.frame_id, self.config.bounds,

@@ -42,7 +42,6 @@ from coverage_agents.messages.auth import (
     Verifier,
     odometry_body_of,
     pose_body_of,
-    torques_body,
     twist_body_of,
 )
 from coverage_agents.messages.density_msg import update_from_message
@@ -547,9 +546,7 @@ class SampleCheck:
                 for seq, tag in self.tags.get((kind, robot, m.sec, m.nanosec), ()))
         else:   # wheel torques carry their own tag
             t = decode_wheel_torques(raw)
-            ok = t is not None and key.verifies(
-                TORQUES, robot, t.sequence, t.tag,
-                torques_body(t.sec, t.nanosec, t.frame_id, t.right, t.left), legacy=True)
+            ok = t is not None and key.authentic(TORQUES, robot, t, raw, legacy=True)
         if not ok:
             self.reject(topic, 'no valid tag')
         return ok
@@ -571,7 +568,7 @@ class SampleCheck:
             self.reject(STATES_TOPIC, 'malformed')
             return False
         if self.verifier is not None:
-            reason = self.verifier.state(msg, now_us)
+            reason = self.verifier.state(msg, raw, now_us)
             if reason is not None:
                 self.reject(STATES_TOPIC, reason)
                 return False
@@ -595,7 +592,7 @@ class SampleCheck:
         if msg is None:
             self.reject(STATUS_TOPIC, 'malformed')
             return False
-        reason = self.verifier.status(msg, now_us) if self.verifier is not None else None
+        reason = self.verifier.status(msg, raw, now_us) if self.verifier is not None else None
         if reason is not None:
             self.reject(STATUS_TOPIC, reason)
             return False

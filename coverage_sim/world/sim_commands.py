@@ -59,7 +59,7 @@ class CommandIntake:
         if msg is None:
             return self.reject_command(i, f'malformed wheel torques ({len(data)} bytes)')
         if self.verifier is not None:
-            reason = self.verifier.torques(i, msg)
+            reason = self.verifier.torques(i, msg, data)
             if reason is not None:
                 return self.reject_command(i, f'wheel torques: {reason}', authentication=True)
         right, left = msg.right, msg.left
