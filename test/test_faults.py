@@ -667,6 +667,52 @@ def test_a_process_found_exited_when_the_run_stops_it_is_named_gone(tmp_path):
     assert alive.process.returncode != 0
 
 
+def test_the_processes_of_a_runner_killed_with_sigkill_end_with_it(tmp_path):
+    # A runner that dies without a word (SIGKILL: no handler runs) leaves no process behind:
+    # each child gets SIGTERM from the kernel when the runner's thread that started it ends.
+    # The runner starts them with its own node's DDS threads running, as `coverage run` does.
+    (tmp_path / 'logs').mkdir()
+    runner = subprocess.Popen([sys.executable, '-c', f"""
+import sys, time
+import rclpy
+from coverage_sim.tools.processes import Run
+from coverage_sim.world.scenario import load_scenario
+rclpy.init()
+node = rclpy.create_node('doomed_runner')
+run = Run(load_scenario({str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')!r}),
+          __import__('pathlib').Path({str(tmp_path)!r}), {{}})
+for k in range(3):
+    child = run.start_command(f'child_{{k}}', 'visualizer', [sys.executable, '-c',
+        'import time; print("ready", flush=True); time.sleep(60)'], env={{}})
+    print(child.process.pid, flush=True)
+time.sleep(60)
+"""], stdout=subprocess.PIPE, text=True, env=ros_env(private_domain()))
+    try:
+        pids = [int(runner.stdout.readline()) for _ in range(3)]
+        for k in range(3):
+            assert wait_for_line(tmp_path / 'logs' / f'child_{k}.log', 'ready')
+        assert all(Path(f'/proc/{pid}').exists() for pid in pids)
+        from coverage_sim.tools.processes import SETPRIV
+        if SETPRIV is not None:    # the command is exec'd by setpriv: the same process
+            assert all('time.sleep(60)' in Path(f'/proc/{pid}/cmdline').read_text()
+                       for pid in pids)
+    finally:
+        runner.kill()
+        runner.wait()
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and any(_alive(pid) for pid in pids):
+        time.sleep(0.05)
+    assert not any(_alive(pid) for pid in pids)
+
+
+def _alive(pid):
+    """True while process ``pid`` exists and is not a zombie (ours are reaped by init)."""
+    try:
+        return Path(f'/proc/{pid}/stat').read_text().split(') ')[-1][0] != 'Z'
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
 def test_zombie_shared_memory_ports_of_one_domain_are_removed_live_ones_kept(tmp_path):
     import fcntl
 

@@ -5,10 +5,12 @@ SIGKILL after a timeout, naming the ones killed) and reading their CPU and memor
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -17,14 +19,35 @@ from coverage_sim.tools.hosts import Placement
 from coverage_sim.tools.run_setup import NodeCommand
 from coverage_sim.world.scenario import Scenario
 
+#: util-linux's setpriv (part of every Debian and Ubuntu base system): it sets the parent-death
+#: signal of the process it becomes and execs the command, so no Python code runs in a child
+#: between fork and exec. The runner's own node has DDS threads running while it starts the
+#: processes, and Python code there (a preexec_fn) is unsafe with threads (a lock another
+#: thread held at the fork is never released in the child) and costs a full fork per child
+#: (at N = 50 under load: 0.15 s a process, 7.7 s in all).
+SETPRIV = shutil.which('setpriv')
+
 
 def _die_with_parent() -> None:
-    """In a child, before exec: get SIGTERM when the runner dies, however it dies (Linux)."""
+    """In a child, before exec: get SIGTERM when the runner dies (the fallback without
+    setpriv).
+    """
     try:
         import ctypes
         ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except OSError:
         pass
+
+
+def dying_with_parent(cmd: list[str]) -> tuple[list[str], Callable[[], None] | None]:
+    """``cmd`` as started so that the process gets SIGTERM when the runner's thread that
+    started it ends, however it ends (Linux's parent-death signal), and the preexec_fn that
+    needs: through setpriv (its PID is the command's: setpriv execs it), or without it by
+    :func:`_die_with_parent` in the child.
+    """
+    if SETPRIV is not None:
+        return [SETPRIV, '--pdeathsig', 'TERM', '--', *cmd], None
+    return cmd, _die_with_parent
 
 
 @dataclass
@@ -77,8 +100,9 @@ class Run:
         """Start the process ``cmd``, its output into logs/<name>.log."""
         # Appending: a restarted agent continues its log.
         log = open(self.out / 'logs' / f'{name}.log', 'ab')  # noqa: SIM115 - closed in stop
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+        command, preexec = dying_with_parent(cmd)
+        proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                stdin=subprocess.DEVNULL, preexec_fn=preexec)
         child = Child(name, proc, log, role, robots=robots)
         self.children.append(child)
         return child
