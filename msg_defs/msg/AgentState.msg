@@ -33,8 +33,9 @@ bool impersonated
 # Authentication (docs/security.md). sequence: this robot's message counter, strictly
 # increasing over its life and across restarts (the microseconds of its wall clock since the
 # Unix epoch, or one more than its previous message's). tag: the 16-byte BLAKE2b keyed with
-# the team's key of the canonical bytes of every field above and the sequence
-# (coverage_agents/messages/auth.py; bags of the first version carry the first 16 bytes of
-# HMAC-SHA256 instead, which the analysis still reads). Both zero when the sender does not sign.
+# the team's key of the robot id, the sequence and every field above as little-endian CDR
+# with zero padding (coverage_agents/messages/auth.py; bags of earlier versions carry tags of
+# the fields packed, or the first 16 bytes of HMAC-SHA256, which the analysis still reads).
+# Both zero when the sender does not sign.
 uint64 sequence
 uint8[16] tag

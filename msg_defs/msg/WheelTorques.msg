@@ -14,7 +14,8 @@ float64 right
 float64 left
 
 # Authentication, as in coverage_msgs/AgentState (docs/security.md): the robot's agent signs
-# its command (sequence strictly increasing; tag over header, right, left and the sequence);
+# its command (sequence strictly increasing; tag over the robot id, the sequence and the
+# header, right and left as little-endian CDR);
 # the driver takes only the commands signed with the team's key. Zero when not signed.
 uint64 sequence
 uint8[16] tag
