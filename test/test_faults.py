@@ -686,9 +686,9 @@ for k in range(3):
         'import time; print("ready", flush=True); time.sleep(60)'], env={{}})
     print(child.process.pid, flush=True)
 time.sleep(60)
-"""], stdout=subprocess.PIPE, text=True, env=ros_env(private_domain()))
+"""], stdout=subprocess.PIPE, bufsize=0, env=ros_env(private_domain()))
     try:
-        pids = [int(runner.stdout.readline()) for _ in range(3)]
+        pids = [int(_line_within(runner.stdout, 60.0)) for _ in range(3)]
         for k in range(3):
             assert wait_for_line(tmp_path / 'logs' / f'child_{k}.log', 'ready')
         assert all(Path(f'/proc/{pid}').exists() for pid in pids)
@@ -703,6 +703,16 @@ time.sleep(60)
     while time.monotonic() < deadline and any(_alive(pid) for pid in pids):
         time.sleep(0.05)
     assert not any(_alive(pid) for pid in pids)
+
+
+def _line_within(stream, seconds):
+    """The next line of a child's unbuffered ``stream`` (read a byte at a time, so nothing
+    waits in a buffer where select cannot see it), or an AssertionError after ``seconds``.
+    """
+    import select
+    ready, _, _ = select.select([stream], [], [], seconds)
+    assert ready, f'no line within {seconds} s'
+    return stream.readline()
 
 
 def _alive(pid):
