@@ -667,16 +667,24 @@ def test_a_process_found_exited_when_the_run_stops_it_is_named_gone(tmp_path):
     assert alive.process.returncode != 0
 
 
-def test_the_processes_of_a_runner_killed_with_sigkill_end_with_it(tmp_path):
+@pytest.mark.parametrize('setpriv', [True, False], ids=['setpriv', 'preexec'])
+def test_the_processes_of_a_runner_killed_with_sigkill_end_with_it(tmp_path, setpriv):
     # A runner that dies without a word (SIGKILL: no handler runs) leaves no process behind:
     # each child gets SIGTERM from the kernel when the runner's thread that started it ends.
-    # The runner starts them with its own node's DDS threads running, as `coverage run` does.
+    # The runner starts them with its own node's DDS threads running, as `coverage run` does;
+    # through setpriv, or where there is none by the fallback in the child before exec.
+    from coverage_sim.tools.processes import SETPRIV
+    if setpriv and SETPRIV is None:
+        pytest.skip('no setpriv on this machine')
     (tmp_path / 'logs').mkdir()
     runner = subprocess.Popen([sys.executable, '-c', f"""
 import sys, time
 import rclpy
+from coverage_sim.tools import processes
 from coverage_sim.tools.processes import Run
 from coverage_sim.world.scenario import load_scenario
+if not {setpriv!r}:
+    processes.SETPRIV = None
 rclpy.init()
 node = rclpy.create_node('doomed_runner')
 run = Run(load_scenario({str(ROOT / 'config' / 'scenarios' / 's1_gaussian.yaml')!r}),
@@ -691,11 +699,9 @@ time.sleep(60)
         pids = [int(_line_within(runner.stdout, 60.0)) for _ in range(3)]
         for k in range(3):
             assert wait_for_line(tmp_path / 'logs' / f'child_{k}.log', 'ready')
-        assert all(Path(f'/proc/{pid}').exists() for pid in pids)
-        from coverage_sim.tools.processes import SETPRIV
-        if SETPRIV is not None:    # the command is exec'd by setpriv: the same process
-            assert all('time.sleep(60)' in Path(f'/proc/{pid}/cmdline').read_text()
-                       for pid in pids)
+        # the command itself (setpriv execs it): the same process as the runner's Child
+        assert all('time.sleep(60)' in Path(f'/proc/{pid}/cmdline').read_text()
+                   for pid in pids)
     finally:
         runner.kill()
         runner.wait()
