@@ -176,7 +176,7 @@ class TeamKey:
         """True when ``robot_id`` is one of the key's team."""
         return self.first <= robot_id <= self.last
 
-    def tag(self, kind: bytes, robot_id: int, sequence: int, body: bytes) -> bytes:
+    def tag(self, kind: bytes, robot_id: int, sequence: int, body: bytes | memoryview) -> bytes:
         """The tag of a message of ``kind`` sent by robot ``robot_id`` (module docstring):
         BLAKE2b-128 keyed with the secret, of kind || id || sequence || body.
         """
@@ -189,10 +189,7 @@ class TeamKey:
         (version 2, module docstring): over ``data`` from the end of its encapsulation header
         to its sequence.
         """
-        mac = self._mac.copy()
-        mac.update(kind + _HEAD.pack(robot_id, sequence))
-        mac.update(memoryview(data)[4:-SIGNATURE_BYTES])
-        return mac.digest()
+        return self.tag(kind, robot_id, sequence, memoryview(data)[4:-SIGNATURE_BYTES])
 
     def authentic(self, kind: bytes, robot_id: int, m: Any, data: bytes | None = None,
                   legacy: bool = False) -> bool:
@@ -203,10 +200,18 @@ class TeamKey:
         it otherwise); with ``legacy`` also a version-1 or first-version tag (old bags). No
         sequence check (that is :class:`Verifier`'s).
         """
-        sequence, tag = m.sequence, m.tag
         if data is not None and data[:2] == LITTLE_ENDIAN and hmac.compare_digest(
-                self.serialized_tag(kind, robot_id, sequence, data), tag):
+                self.serialized_tag(kind, robot_id, m.sequence, data), m.tag):
             return True
+        return self.authentic_as_encoded(kind, robot_id, m, data, legacy)
+
+    def authentic_as_encoded(self, kind: bytes, robot_id: int, m: Any, data: bytes | None,
+                             legacy: bool = False) -> bool:
+        """The rest of :meth:`authentic` once the tag over ``data`` did not verify (or there
+        were no little-endian bytes): over ``m`` encoded as wire encodes it, unless that is
+        ``data`` itself, and with ``legacy`` the earlier versions' tags.
+        """
+        sequence, tag = m.sequence, m.tag
         encoded, old_kind, old_body = _SIGNED[kind]
         canonical = encoded(m)
         if canonical != data and hmac.compare_digest(
@@ -400,14 +405,15 @@ class Verifier:
         key = self.key
         if not key.first <= robot_id <= key.last:
             return OUTSIDE_TEAM
-        if data is not None and data[:2] == LITTLE_ENDIAN:
+        if data is not None and data[:2] == LITTLE_ENDIAN:   # TeamKey.serialized_tag, inlined
             mac = key._mac.copy()
             mac.update(_STATE_HEAD.pack(STATE, robot_id, sequence))
             mac.update(memoryview(data)[4:-SIGNATURE_BYTES])
             authentic = hmac.compare_digest(mac.digest(), tag)
         else:
             authentic = False
-        if not authentic and not key.authentic(STATE, robot_id, m, data, self.legacy):
+        if not authentic and not key.authentic_as_encoded(STATE, robot_id, m, data,
+                                                          self.legacy):
             return WRONG_TAG
         return self._in_order(STATE, robot_id, sequence, False, now_us)
 
@@ -700,15 +706,10 @@ class Signer:
     def state(self, stamp: float, frame_id: str, robot_id: int, name: str, tick: int,
               x: float, y: float, theta: float, v: float, w: float, radius: float,
               impersonated: bool) -> bytes:
-        """A signed coverage_msgs/AgentState (:meth:`_signed`, inlined: one a tick)."""
-        key = self.key
-        if key is None:
-            return encode_agent_state(stamp, frame_id, robot_id, name, tick, x, y, theta, v, w,
-                                      radius, impersonated, 0, ZERO_TAG)
-        sequence = self.sequencer.next()
-        data = encode_agent_state(stamp, frame_id, robot_id, name, tick, x, y, theta, v, w,
-                                  radius, impersonated, sequence, ZERO_TAG)
-        return data[:-TAG_BYTES] + key.serialized_tag(STATE, robot_id, sequence, data)
+        """A signed coverage_msgs/AgentState."""
+        return self._signed(STATE, robot_id, lambda sequence, tag: encode_agent_state(
+            stamp, frame_id, robot_id, name, tick, x, y, theta, v, w, radius, impersonated,
+            sequence, tag))
 
     def torques(self, robot_id: int, stamp: float, frame_id: str, right: float,
                 left: float) -> bytes:

@@ -156,7 +156,6 @@ def _decoded(data: bytes, read: Callable[[_Reader], _T]) -> _T | None:
 
 #: The encapsulation header's first two bytes that rclpy writes here: CDR little endian.
 LITTLE_ENDIAN = b'\x00\x01'
-_LE = LITTLE_ENDIAN
 #: A stamp to encode: a time [s] (>= 0; rounded to the nanosecond), or its (sec, nanosec)
 #: exactly as a received message had them.
 Stamp = float | tuple[int, int]
@@ -191,7 +190,7 @@ def _fast_or_generic(data: bytes, fast: Callable[[bytes], _T],
     """``fast`` on little-endian bytes (the usual case), else the generic ``read``; None when
     the bytes are malformed.
     """
-    if data[:2] == _LE:
+    if data[:2] == LITTLE_ENDIAN:
         try:
             return fast(data)
         except (IndexError, struct.error, UnicodeDecodeError):
@@ -411,7 +410,7 @@ def robot_id_of(data: bytes) -> int | None:
     with a std_msgs/Header and the uint32 robot_id; nothing else is read: a reader that keeps
     messages per robot and decodes them later), or None when the bytes do not reach it.
     """
-    if data[:2] == _LE:
+    if data[:2] == LITTLE_ENDIAN:
         try:
             pos = _header_little_endian(data)[3]
             return int(_STATUS_ID.unpack_from(data, pos)[0])
@@ -432,7 +431,7 @@ def peek_state(data: bytes) -> tuple[int, float] | None:
     is, of which tick), or None when the bytes do not reach them. The same values as
     :func:`decode_agent_state` gives of a well-formed state.
     """
-    if data[:2] == _LE:
+    if data[:2] == LITTLE_ENDIAN:
         try:
             sec, nanosec, n = _STAMP_LEN.unpack_from(data, 4)
             pos = 16 + n
@@ -578,7 +577,6 @@ def _tags(r: _Reader) -> TagsFields:
 
 
 _SEQUENCE_COUNT = struct.Struct('<QI')
-_IDS: dict[int, struct.Struct] = {}
 
 
 def _tags_little_endian(data: bytes) -> TagsFields:
@@ -590,11 +588,7 @@ def _tags_little_endian(data: bytes) -> TagsFields:
     sequence, count = _SEQUENCE_COUNT.unpack_from(data, pos)
     if count > MAX_VERTICES:
         raise IndexError('too many robots')
-    layout = _IDS.get(count)
-    if layout is None:
-        layout = struct.Struct(f'<{count}I')
-        if len(_IDS) < 64:
-            _IDS[count] = layout
+    layout = _array_layout('I', count)
     pos += 12
     ids = layout.unpack_from(data, pos)
     pos += layout.size
@@ -645,14 +639,18 @@ _TAG = struct.Struct('<16s')
 _TWO_Q = struct.Struct('<2Q')
 
 
-_POINTS: dict[int, struct.Struct] = {}
+_ARRAYS: dict[tuple[str, int], struct.Struct] = {}
 
 
-def _points_layout(n: int) -> struct.Struct:
-    """The layout of n geometry_msgs/Point32 (compiled once per n)."""
-    layout = _POINTS.get(n)
+def _array_layout(code: str, count: int) -> struct.Struct:
+    """The little-endian layout of ``count`` values of struct ``code`` (compiled once per
+    code and count, for the first 1024 of them).
+    """
+    layout = _ARRAYS.get((code, count))
     if layout is None:
-        layout = _POINTS[n] = struct.Struct(f'<{3 * n}f')
+        layout = struct.Struct(f'<{count}{code}')
+        if len(_ARRAYS) < 1024:
+            _ARRAYS[code, count] = layout
     return layout
 
 
@@ -662,7 +660,7 @@ class _Writer:
     __slots__ = ('parts', 'pos')
 
     def __init__(self) -> None:
-        self.parts: list[bytes] = [_LE + b'\x00\x00']
+        self.parts: list[bytes] = [LITTLE_ENDIAN + b'\x00\x00']
         self.pos = 0      # relative to the end of the encapsulation header
 
     def pack(self, layout: struct.Struct, align: int,
@@ -763,7 +761,7 @@ def encode_coverage_status(*, stamp: Stamp, frame_id: str, robot_id: int, tick: 
     out.pack(_U64, 8, tick)
     out.pack(_U32, 4, len(polygon))
     if polygon:
-        out.pack(_points_layout(len(polygon)), 4,
+        out.pack(_array_layout('f', 3 * len(polygon)), 4,
                  *(c for x, y in polygon for c in (x, y, 0.0)))
     out.pack(_STATUS_MOMENTS, 8, cell_mass, centroid[0], centroid[1], 0.0, position_error,
              cell_cost)
@@ -777,7 +775,7 @@ def encode_coverage_status(*, stamp: Stamp, frame_id: str, robot_id: int, tick: 
     out.pack(_U64, 8, impersonations)
     out.pack(_U32, 4, len(suspect_robots))
     if suspect_robots:
-        out.pack(struct.Struct(f'<{len(suspect_robots)}I'), 4, *suspect_robots)
+        out.pack(_array_layout('I', len(suspect_robots)), 4, *suspect_robots)
     out.pack(_TWO_Q, 8, rejected_unauthenticated, rejected_implausible)
     out.pack(_U32, 4, odometry_writers)
     out.pack(_U64, 8, sequence)
@@ -793,7 +791,7 @@ def encode_tags(stamp: float, frame_id: str, sequence: int, robot_ids: Sequence[
     out.pack(_U64, 8, sequence)
     out.pack(_U32, 4, len(robot_ids))
     if robot_ids:
-        out.pack(struct.Struct(f'<{len(robot_ids)}I'), 4, *robot_ids)
+        out.pack(_array_layout('I', len(robot_ids)), 4, *robot_ids)
     out.pack(_U32, 4, len(tags))
     out.parts.append(bytes(tags))
     out.pos += len(tags)
