@@ -46,7 +46,7 @@ from coverage_agents.messages.wire import (
     decode_wheel_torques,
     encode_odometry,
 )
-from coverage_agents.nodes.agent_neighbours import NeighbourIntake, neighbour_state, verify_state
+from coverage_agents.nodes.agent_neighbours import NeighbourIntake, neighbour_state
 from coverage_agents.nodes.rejections import AUTH
 
 NOW = 1_700_000_000_000_000     # [us] a receiver's wall clock
@@ -128,7 +128,8 @@ def test_the_check_over_the_received_bytes_is_the_check_of_the_fields_encoded():
     # Verifier.state(m, data) hashes a slice of the bytes received; without them it encodes the
     # fields again; check(STATE, ...) of those bytes is the general check. On a stream of
     # genuine, forged, replayed, stale and foreign states, some with a field's byte changed and
-    # some with padding that is not zero, all three give the same answers in turn.
+    # some with padding that is not zero, all three give the same answers in turn, and so does
+    # Verifier.states of the stream cut in batches (a replay within one batch included).
     key, other = new_key('t', 0, 19), new_key('t', 0, 19)
     rng = random.Random(5)
     stream = []
@@ -158,6 +159,14 @@ def test_the_check_over_the_received_bytes_is_the_check_of_the_fields_encoded():
     assert {a for a, _, _ in answers} == {None, UNSIGNED, WRONG_TAG, OUTSIDE_TEAM, STALE,
                                           REPLAYED}
     assert over_bytes.last == over_fields.last == general.last
+    batched, cut, in_batches = Verifier(key, clock=clock(NOW)), 0, []
+    while cut < len(stream):
+        size = rng.randrange(1, 40)
+        in_batches += batched.states([(decode_agent_state(data), data)
+                                      for data in stream[cut:cut + size]])
+        cut += size
+    assert in_batches == [a for a, _, _ in answers]
+    assert batched.last == general.last
 
 
 def test_a_recording_of_an_earlier_run_is_refused_even_within_the_minute():
@@ -512,16 +521,13 @@ def test_an_own_echo_is_passed_over_unread_and_a_replay_of_an_older_one_stays_re
     sent = state(sign, x=1.0, y=1.0, stamp=2.0)
     intake.remember_own(2.0, intake.own, sent, sign.sequencer.last)
     read = []
-    intake.on_state = lambda msg, now_us=None, data=None: read.append((msg, now_us, data))
+    intake.keep_state = lambda msg, verdict: read.append((msg, verdict))
     intake.unread = [sent, older]
     intake.read_states()
-    assert [m.stamp for m, _, _ in read] == [1.5]       # the echo was passed over
-    assert read[0][1] == intake.verifier.clock()        # checked at the verifier's clock
-    assert read[0][2] == older                          # over the bytes received
-    read = [m for m, _, _ in read]
-    forged, replayed = verify_state(intake.verifier, read[0], data=older)
-    assert (forged, replayed) == (None, True)
-    assert intake.own_state(neighbour_state(read[0]), replayed) is None
+    assert [m.stamp for m, _ in read] == [1.5]          # the echo was passed over
+    (msg, verdict), = read
+    assert verdict == (None, True)                      # checked, a replay: kept as such
+    assert intake.own_state(neighbour_state(msg), verdict[1]) is None
     assert intake.impersonations == 0
     assert intake.rejected == [("replayed agent state with this robot's id 3", AUTH)]
     # the verifier never goes back: an older sequence reported as sent changes nothing

@@ -392,30 +392,48 @@ class Verifier:
               now_us: int | None = None) -> str | None:
         """:meth:`check` of a decoded coverage_msgs/AgentState ``m``; ``data``: the bytes it
         was decoded from, if the caller has them (its tag is then checked over them,
-        :meth:`TeamKey.authentic`). A receiver that checks a batch of states passes the
-        batch's ``now_us`` (reading the clock is a fifth of a check).
-
-        The steps of :meth:`_signed` in one function, the tag over little-endian bytes
-        inlined (an agent checks every team mate's state of every tick: 19 a tick at N = 20;
-        test_auth checks it against the general check).
+        :meth:`TeamKey.authentic`); ``now_us`` as :meth:`states`.
         """
-        sequence, tag, robot_id = m.sequence, m.tag, m.robot_id
-        if sequence == 0 and tag == ZERO_TAG:
-            return UNSIGNED
+        return self.states(((m, data),), now_us)[0]
+
+    def states(self, batch: Sequence[tuple[StateFields, bytes | None]],
+               now_us: int | None = None) -> list[str | None]:
+        """:meth:`state` of every (decoded state, its bytes or None) of ``batch``, in order
+        (each one's sequence checked after the ones before it), at the receiver's clock
+        ``now_us`` (default now: reading the clock is a fifth of a check).
+
+        The steps of :meth:`_signed` in one loop, the tag over little-endian bytes inlined:
+        an agent checks every team mate's state of every tick (19 a tick at N = 20), and a
+        batch of them checked one after the other finds the hash's code and data in the
+        caches where checks spread between the decoding and the keeping of each state do
+        not (test_auth checks it against the general check).
+        """
         key = self.key
-        if not key.first <= robot_id <= key.last:
-            return OUTSIDE_TEAM
-        if data is not None and data[:2] == LITTLE_ENDIAN:   # TeamKey.serialized_tag, inlined
-            mac = key._mac.copy()
-            mac.update(_STATE_HEAD.pack(STATE, robot_id, sequence))
-            mac.update(memoryview(data)[4:-SIGNATURE_BYTES])
-            authentic = hmac.compare_digest(mac.digest(), tag)
-        else:
-            authentic = False
-        if not authentic and not key.authentic_as_encoded(STATE, robot_id, m, data,
-                                                          self.legacy):
-            return WRONG_TAG
-        return self._in_order(STATE, robot_id, sequence, False, now_us)
+        first, last, base = key.first, key.last, key._mac
+        pack, compare, in_order = _STATE_HEAD.pack, hmac.compare_digest, self._in_order
+        now = self.clock() if now_us is None else now_us
+        out: list[str | None] = []
+        for m, data in batch:
+            sequence, tag, robot_id = m.sequence, m.tag, m.robot_id
+            if sequence == 0 and tag == ZERO_TAG:
+                out.append(UNSIGNED)
+                continue
+            if not first <= robot_id <= last:
+                out.append(OUTSIDE_TEAM)
+                continue
+            if data is not None and data[:2] == LITTLE_ENDIAN:   # TeamKey.serialized_tag
+                mac = base.copy()
+                mac.update(pack(STATE, robot_id, sequence))
+                mac.update(memoryview(data)[4:-SIGNATURE_BYTES])
+                authentic = compare(mac.digest(), tag)
+            else:
+                authentic = False
+            if not authentic and not key.authentic_as_encoded(STATE, robot_id, m, data,
+                                                              self.legacy):
+                out.append(WRONG_TAG)
+                continue
+            out.append(in_order(STATE, robot_id, sequence, False, now))
+        return out
 
     def status(self, m: StatusFields, data: bytes | None = None,
                now_us: int | None = None) -> str | None:

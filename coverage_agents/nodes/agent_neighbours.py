@@ -23,6 +23,7 @@ import collections
 import math
 import random
 import time
+from collections.abc import Sequence
 
 from coverage_agents.core.neighbours import SUSPECT_MEMORY, NeighbourTable
 from coverage_agents.core.state import RobotState
@@ -50,11 +51,25 @@ def verify_state(verifier: Verifier | None, msg: StateFields, now_us: int | None
     """
     if verifier is None:
         return None, False
-    reason = verifier.state(msg, data, now_us)
+    return _verdict(msg, verifier.state(msg, data, now_us))
+
+
+def verify_states(verifier: Verifier, batch: Sequence[tuple[StateFields, bytes]],
+                  now_us: int | None = None) -> list[tuple[str | None, bool]]:
+    """:func:`verify_state` of every (decoded state, its bytes) of ``batch``, in order, in one
+    :meth:`Verifier.states`.
+    """
+    return [_verdict(m, reason)
+            for (m, _), reason in zip(batch, verifier.states(batch, now_us))]
+
+
+def _verdict(msg: StateFields, reason: str | None) -> tuple[str | None, bool]:
+    """:func:`verify_state`'s answer for the verifier's ``reason`` about ``msg``."""
+    if reason is None:
+        return None, False
     if reason == REPLAYED:
         return None, True
-    return (None if reason is None else
-            f'agent state of robot {msg.robot_id}: {reason}'), False
+    return f'agent state of robot {msg.robot_id}: {reason}', False
 
 
 def neighbour_state(msg: StateFields) -> RobotState:
@@ -116,8 +131,9 @@ class NeighbourIntake:
         return None
 
     def read_states(self) -> None:
-        """Decode, check and keep (:meth:`on_state`) every unread state, in the order they
-        came; none starts a step meanwhile (the caller steps when it is due).
+        """Decode, check (all in one :func:`verify_states`) and keep (:meth:`keep_state`)
+        every unread state, in the order they came; none starts a step meanwhile (the caller
+        steps when it is due).
         """
         if not self.unread:
             return
@@ -128,9 +144,16 @@ class NeighbourIntake:
         # the receiver's clock for the whole batch (the verifier's: the wall clock)
         now_us = self.verifier.clock() if self.verifier is not None else None
         try:
-            for data in unread:
-                if data not in own_sent:
-                    self.on_state(decode_agent_state(data), now_us, data)
+            batch = [(decode_agent_state(data), data) for data in unread
+                     if data not in own_sent]
+            signed = [(msg, data) for msg, data in batch if msg is not None]
+            verdicts = iter(verify_states(self.verifier, signed, now_us)
+                            if self.verifier is not None else ())
+            for msg, _ in batch:       # in the order they came (each verdict in its turn)
+                if msg is None:
+                    self.reject('malformed agent state', 'malformed')
+                else:
+                    self.keep_state(msg, next(verdicts, (None, False)))
         finally:
             self.reading = False
 
@@ -144,7 +167,13 @@ class NeighbourIntake:
         """
         if msg is None:
             return self.reject('malformed agent state', 'malformed')
-        forged, replayed = verify_state(self.verifier, msg, now_us, data)
+        return self.keep_state(msg, verify_state(self.verifier, msg, now_us, data))
+
+    def keep_state(self, msg: StateFields, verdict: tuple[str | None, bool]) -> None:
+        """The rest of :meth:`on_state` once ``msg`` was verified (``verdict``: what
+        :func:`verify_state` said of it).
+        """
+        forged, replayed = verdict
         if forged is not None:
             return self.reject(forged, AUTH)
         problem = received_state_problem(msg, self.config.frame_id, self.config.bounds,
