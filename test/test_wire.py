@@ -4,6 +4,8 @@ serialization.
 
 import math
 import random
+import re
+import struct
 
 import pytest
 from coverage_msgs.msg import AgentState, CoverageStatus, Tags, WheelTorques
@@ -11,6 +13,7 @@ from geometry_msgs.msg import Point, Point32, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
 
+from coverage_agents.messages import wire
 from coverage_agents.messages.ros_math import from_stamp, split_seconds
 from coverage_agents.messages.wire import (
     _decoded,
@@ -312,3 +315,35 @@ def test_malformed_command_and_status_bytes_give_none():
         assert decode_status(data) is None
         assert decode_wheel_torques(data) is None
         assert decode_twist_stamped(data) is None
+
+
+def _values(code, rng):
+    """Random values for the struct ``code`` of a run's field ('6d', 'I?', '16s', ...)."""
+    out = []
+    for count, char in re.findall(r'(\d*)([a-zA-Z?])', code):
+        if char == 's':
+            out.append(rng.randbytes(int(count)))
+            continue
+        for _ in range(int(count or 1)):
+            out.append({'d': lambda: rng.uniform(-1e6, 1e6), 'I': lambda: rng.randrange(2**32),
+                        'Q': lambda: rng.randrange(2**64),
+                        '?': lambda: rng.random() < 0.5}[char]())
+    return out
+
+
+@pytest.mark.parametrize('name', ['_RUN_STATUS_ID', '_RUN_STATUS_CELL', '_RUN_STATUS_COUNTS',
+                                  '_RUN_STATUS_END', '_RUN_TORQUES'])
+def test_a_run_of_fields_writes_what_the_fields_packed_one_by_one_write(name):
+    # The encoders write runs of fixed fields in one pack (_Writer.run) whose layout holds the
+    # alignment padding for where the run starts: from every offset modulo 8, the same bytes
+    # (padding zero, which the tags cover) as one _Writer.pack per field.
+    run, rng = getattr(wire, name), random.Random(name)
+    for offset in range(16):
+        fields = [(code, align, _values(code, rng)) for code, align in run]
+        one, each = wire._Writer(), wire._Writer()
+        for writer in (one, each):
+            writer.pack(struct.Struct(f'<{offset}x'), 1)
+        one.run(run, *(v for _, _, values in fields for v in values))
+        for code, align, values in fields:
+            each.pack(struct.Struct('<' + code), align, *values)
+        assert one.data() == each.data() and one.pos == each.pos, (name, offset)

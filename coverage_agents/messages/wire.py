@@ -629,14 +629,22 @@ _TIME = struct.Struct('<iI')
 _U64 = struct.Struct('<Q')
 _TWO_D = struct.Struct('<2d')
 _ODOM_BODY = struct.Struct('<7d288x6d288x')   # pose, its covariance (zero), twist, covariance
-_STATUS_MOMENTS = struct.Struct('<6d')          # mass, centroid x y z, position error, cost
-_COUNT_EXACT = struct.Struct('<I?')
-_TIME_REJECTED = struct.Struct('<dQ')
 _TWIST = struct.Struct('<6d')
 _POSE = struct.Struct('<7d')
-_DENSITY_TAIL = struct.Struct('<dI')     # density_stamp, density_changes
 _TAG = struct.Struct('<16s')
-_TWO_Q = struct.Struct('<2Q')
+#: A run of fixed fields written in one pack (_Writer.run): (struct code, CDR alignment) each.
+_Run = tuple[tuple[str, int], ...]
+# The runs of fixed fields of a CoverageStatus between its variable parts.
+_RUN_STATUS_ID: _Run = (('I', 4), ('Q', 8), ('I', 4))   # robot_id, tick, the cell's vertex count
+#: mass, centroid x y z, position error, cost; neighbours, exact; v_d, w_d; repulsing;
+#: compute time, rejected
+_RUN_STATUS_CELL: _Run = (('6d', 8), ('I?', 4), ('2d', 8), ('I', 4), ('dQ', 8))
+#: step interval, neighbour age; density stamp, changes; impersonations; suspect count
+_RUN_STATUS_COUNTS: _Run = (('2d', 8), ('dI', 8), ('Q', 8), ('I', 4))
+#: rejected unauthenticated, implausible; odometry writers; sequence; tag
+_RUN_STATUS_END: _Run = (('2Q', 8), ('I', 4), ('Q', 8), ('16s', 1))
+#: a WheelTorques' right, left; sequence; tag
+_RUN_TORQUES: _Run = (('2d', 8), ('Q', 8), ('16s', 1))
 
 
 _ARRAYS: dict[tuple[str, int], struct.Struct] = {}
@@ -651,6 +659,25 @@ def _array_layout(code: str, count: int) -> struct.Struct:
         layout = struct.Struct(f'<{count}{code}')
         if len(_ARRAYS) < 1024:
             _ARRAYS[code, count] = layout
+    return layout
+
+
+_RUNS: dict[tuple[_Run, int], struct.Struct] = {}
+
+
+def _run_layout(run: _Run, offset: int) -> struct.Struct:
+    """The little-endian layout of the fields of ``run`` ((struct code, CDR alignment) each,
+    in order) written from an offset of ``offset`` modulo 8 past the encapsulation header:
+    the alignment padding (zero bytes) is in the layout. Compiled once per run and offset.
+    """
+    layout = _RUNS.get((run, offset))
+    if layout is None:
+        fmt, pos = '<', offset
+        for code, align in run:
+            pad = (-pos) % align
+            fmt += f'{pad}x{code}' if pad else code
+            pos += pad + struct.calcsize('<' + code)
+        layout = _RUNS[run, offset] = struct.Struct(fmt)
     return layout
 
 
@@ -670,6 +697,14 @@ class _Writer:
             self.parts.append(b'\x00' * pad)
         self.parts.append(layout.pack(*values))
         self.pos += pad + layout.size
+
+    def run(self, run: _Run, *values: float | int | bool | bytes) -> None:
+        """The fields of ``run`` (:func:`_run_layout`) in one pack: what as many
+        :meth:`pack` calls would write.
+        """
+        layout = _run_layout(run, self.pos % 8)
+        self.parts.append(layout.pack(*values))
+        self.pos += layout.size
 
     def string(self, text: str) -> None:
         raw = text.encode('utf-8') + b'\x00'
@@ -703,9 +738,7 @@ def encode_wheel_torques(stamp: Stamp, frame_id: str, right: float, left: float,
     """A coverage_msgs/WheelTorques as rclpy serializes it."""
     out = _Writer()
     out.header(stamp, frame_id)
-    out.pack(_TWO_D, 8, right, left)
-    out.pack(_U64, 8, sequence)
-    out.pack(_TAG, 1, tag)
+    out.run(_RUN_TORQUES, right, left, sequence, tag)
     return out.data()
 
 
@@ -757,29 +790,20 @@ def encode_coverage_status(*, stamp: Stamp, frame_id: str, robot_id: int, tick: 
     """
     out = _Writer()
     out.header(stamp, frame_id)
-    out.pack(_U32, 4, robot_id)
-    out.pack(_U64, 8, tick)
-    out.pack(_U32, 4, len(polygon))
+    out.run(_RUN_STATUS_ID, robot_id, tick, len(polygon))
     if polygon:
         out.pack(_array_layout('f', 3 * len(polygon)), 4,
                  *(c for x, y in polygon for c in (x, y, 0.0)))
-    out.pack(_STATUS_MOMENTS, 8, cell_mass, centroid[0], centroid[1], 0.0, position_error,
-             cell_cost)
-    out.pack(_COUNT_EXACT, 4, neighbour_count, cell_exact)
-    out.pack(_TWO_D, 8, v_desired, w_desired)
-    out.pack(_U32, 4, repulsing_neighbours)
-    out.pack(_TIME_REJECTED, 8, compute_time, rejected_messages)
+    out.run(_RUN_STATUS_CELL, cell_mass, centroid[0], centroid[1], 0.0, position_error, cell_cost,
+            neighbour_count, cell_exact, v_desired, w_desired, repulsing_neighbours,
+            compute_time, rejected_messages)
     out.string(braking)
-    out.pack(_TWO_D, 8, step_interval, max_neighbour_age)
-    out.pack(_DENSITY_TAIL, 8, density_stamp, density_changes)
-    out.pack(_U64, 8, impersonations)
-    out.pack(_U32, 4, len(suspect_robots))
+    out.run(_RUN_STATUS_COUNTS, step_interval, max_neighbour_age, density_stamp, density_changes,
+            impersonations, len(suspect_robots))
     if suspect_robots:
         out.pack(_array_layout('I', len(suspect_robots)), 4, *suspect_robots)
-    out.pack(_TWO_Q, 8, rejected_unauthenticated, rejected_implausible)
-    out.pack(_U32, 4, odometry_writers)
-    out.pack(_U64, 8, sequence)
-    out.pack(_TAG, 1, tag)
+    out.run(_RUN_STATUS_END, rejected_unauthenticated, rejected_implausible, odometry_writers,
+            sequence, tag)
     return out.data()
 
 
