@@ -51,9 +51,9 @@ def last_statuses(run: Path) -> dict[int, Any]:
 
 def attacked_run(case: str, mode: str, attack: str, out: Path, domain: int, key: Path,
                  duration: float, seed: int, bag: Path | None,
-                 extra: tuple[str, ...] = ()) -> dict[str, Any]:
+                 extra: tuple[str, ...] = (), robots_per_process: int = 1) -> dict[str, Any]:
     """One run of ``case`` in ``mode`` with the intruder of ``attack`` ('none': without),
-    with the scenario overrides ``extra``.
+    with the scenario overrides ``extra``, ``robots_per_process`` agents in each process.
     """
     from coverage_sim.tools.runner import execute
     from coverage_sim.world.scenario import load_scenario
@@ -79,7 +79,8 @@ def attacked_run(case: str, mode: str, attack: str, out: Path, domain: int, key:
             raise RuntimeError(f'the intruder of {attack} did not start')
         time.sleep(1.0)         # announced before the run's participants start
     try:
-        code = execute(scenario, out, mode, progress=False, domain_id=domain, key_file=key)
+        code = execute(scenario, out, mode, progress=False, domain_id=domain, key_file=key,
+                       robots_per_process=robots_per_process)
     finally:
         report: dict[str, Any] = {}
         if intruder is not None:
@@ -93,7 +94,8 @@ def attacked_run(case: str, mode: str, attack: str, out: Path, domain: int, key:
     victim = statuses.get(ROBOT)
     states_rejected = summary['rejected_reasons'].get('/coverage/agent_states', {})
     return {
-        'case': case, 'mode': mode, 'attack': attack, 'set': list(extra), 'exit_code': code,
+        'case': case, 'mode': mode, 'attack': attack, 'set': list(extra),
+        'robots_per_process': robots_per_process, 'exit_code': code,
         'collisions': summary['collisions'], 'mse_final': summary['mse_final'],
         'min_pair_distance_m': summary['min_pair_distance_m'],
         'sent': report.get('sent', 0),
@@ -126,7 +128,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                     help='scenario overrides of every run, e.g. authentication=off (today)')
     ap.add_argument('--tag', default='', help='a suffix of the run directories')
+    ap.add_argument('--robots-per-process', type=int, default=1, metavar='K',
+                    help='agents per process, as in coverage run (containers of K: real time '
+                         'at N = 20 on a 2-core machine)')
     args = ap.parse_args(argv)
+    if args.robots_per_process < 1:
+        ap.error('--robots-per-process must be >= 1')
     extra = tuple(args.set)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -142,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
             clean = out / f'{case}_{mode}_none{args.tag}'
             if not (clean / 'row.json').exists():
                 rows.append(attacked_run(case, mode, 'none', clean, domain, key,
-                                         args.duration, args.seed, None, extra))
+                                         args.duration, args.seed, None, extra,
+                                         args.robots_per_process))
                 (clean / 'row.json').write_text(json.dumps(rows[-1]))
             else:
                 rows.append(json.loads((clean / 'row.json').read_text()))
@@ -154,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
                     row = json.loads((run / 'row.json').read_text())
                 else:
                     row = attacked_run(case, mode, attack, run, domain, key, args.duration,
-                                       args.seed, clean / 'bag', extra)
+                                       args.seed, clean / 'bag', extra,
+                                       args.robots_per_process)
                     (run / 'row.json').write_text(json.dumps(row))
                 row['mse_ratio'] = row['mse_final'] / base if base else None
                 rows.append(row)
