@@ -627,15 +627,14 @@ def decode_pose_stamped(data: bytes) -> OdometryFields | None:
 _U32 = struct.Struct('<I')
 _TIME = struct.Struct('<iI')
 _U64 = struct.Struct('<Q')
-_TWO_D = struct.Struct('<2d')
 _ODOM_BODY = struct.Struct('<7d288x6d288x')   # pose, its covariance (zero), twist, covariance
 _TWIST = struct.Struct('<6d')
 _POSE = struct.Struct('<7d')
-_TAG = struct.Struct('<16s')
 #: A run of fixed fields written in one pack (_Writer.run): (struct code, CDR alignment) each.
 _Run = tuple[tuple[str, int], ...]
-# The runs of fixed fields of a CoverageStatus between its variable parts.
-_RUN_STATUS_ID: _Run = (('I', 4), ('Q', 8), ('I', 4))   # robot_id, tick, the cell's vertex count
+#: The runs of fixed fields of a CoverageStatus between its variable parts:
+#: robot_id, tick, the cell's vertex count
+_RUN_STATUS_ID: _Run = (('I', 4), ('Q', 8), ('I', 4))
 #: mass, centroid x y z, position error, cost; neighbours, exact; v_d, w_d; repulsing;
 #: compute time, rejected
 _RUN_STATUS_CELL: _Run = (('6d', 8), ('I?', 4), ('2d', 8), ('I', 4), ('dQ', 8))

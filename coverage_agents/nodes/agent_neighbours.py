@@ -20,6 +20,7 @@ N = 20: 5-7 % less CPU per tick for the agents).
 from __future__ import annotations
 
 import collections
+import itertools
 import math
 import random
 import time
@@ -146,14 +147,15 @@ class NeighbourIntake:
         try:
             batch = [(decode_agent_state(data), data) for data in unread
                      if data not in own_sent]
-            signed = [(msg, data) for msg, data in batch if msg is not None]
-            verdicts = iter(verify_states(self.verifier, signed, now_us)
-                            if self.verifier is not None else ())
+            # one verdict per decoded state, in order (without authentication: nothing wrong)
+            verdicts = iter(verify_states(self.verifier, [
+                (msg, data) for msg, data in batch if msg is not None], now_us)) \
+                if self.verifier is not None else itertools.repeat((None, False))
             for msg, _ in batch:       # in the order they came (each verdict in its turn)
                 if msg is None:
                     self.reject('malformed agent state', 'malformed')
                 else:
-                    self.keep_state(msg, next(verdicts, (None, False)))
+                    self.keep_state(msg, next(verdicts))
         finally:
             self.reading = False
 
