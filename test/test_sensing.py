@@ -207,10 +207,11 @@ def test_the_barrier_mode_keeps_the_bodies_apart_under_noise_and_settles():
     sc, res, motion = run('s3_bimodal_barrier', TARGET + ['duration=10'])
     assert res.collisions == 0 and res.boundary_exits == 0
     assert res.min_distance.min() > 2 * sc.radius
-    # Most stand; one robot whose averaged error crossed its hold band drives again, about
-    # 2 cm here (the 2 cm target on every robot is not met on every seed: docs/sensing.md).
+    # All stand: no robot walks more than the 2 cm of the target in the last 5 s (1.1 cm
+    # here; the robot that crossed its hold band here walked 2 cm while the margins of the
+    # standing shrank with their estimates' spread).
     assert motion.mean_abs_w.mean() <= 0.1 and np.median(motion.path_last_5s_m) <= 0.005
-    assert motion.path_last_5s_m.max() <= 0.03
+    assert motion.path_last_5s_m.max() <= 0.02
     assert motion.sign_change_fraction.mean() <= 0.05
     est = res.estimates - res.states[:-1]
     assert np.sqrt(np.nanmean(est[..., :2] ** 2)) < 0.004   # 1 cm measurements, 2-3 mm
@@ -254,6 +255,39 @@ def test_a_robot_standing_on_its_estimate_damps_a_drift_within_its_noise(monkeyp
     assert held and path < 4e-4 and speed < 4e-5      # it comes to stand
     coasting = drift(math.inf)                        # no torque within the noise
     assert coasting[0] and coasting[1] > 0.0035 and coasting[2] > 3.5e-4
+
+
+def test_a_standing_robot_is_no_more_certain_of_its_pose_than_when_it_stopped():
+    # Alone near its centroid on noisy measurements, it stands from its first ticks on. Its
+    # filter grows ever more certain (about 1 / sqrt(t)); with avoidance, the spread its
+    # margins and hold band take follows it only until the filter has taken
+    # MATURE_MEASUREMENTS, then stays. Without avoidance (no margins) it follows the filter.
+    def standing(avoidance):
+        config = agent_config({**NOISY_AGENT, 'goal_tolerance': 0.01,
+                               'avoidance': avoidance})
+        core = AgentCore(config)
+        rng = np.random.default_rng(3)
+        spreads, sigmas = [], []
+        for k in range(400):
+            now = k * config.period
+            noise = rng.standard_normal(5) * [0.01, 0.01, 0.02, 0.01, 0.05]
+            core.observe(Measurement(now, (1.0 + noise[0], 1.0 + noise[1], 0.3 + noise[2]),
+                                     (noise[3], noise[4])))
+            own = core.own_state(now)
+            if core._holding:
+                spreads.append(core.spread.position)
+                sigmas.append(core.estimator.estimate(now).position_sigma)
+            core.step(own, [], now)
+        assert len(spreads) > 380 and len(set(sigmas)) == len(sigmas)
+        assert all(sigma <= spread for spread, sigma in zip(spreads, sigmas))
+        return spreads, sigmas
+
+    for avoidance in ('barrier', 'potential'):
+        spreads, sigmas = standing(avoidance)
+        assert spreads[-350:] == [spreads[-1]] * 350
+        assert sigmas[-1] < 0.5 * spreads[-1]           # its filter grew more certain
+    spreads, sigmas = standing('none')
+    assert spreads == sigmas
 
 
 def test_a_robot_braking_on_a_young_estimate_does_not_brake_its_noise():

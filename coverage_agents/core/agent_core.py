@@ -68,6 +68,13 @@ HOLD_AVERAGING = 1.0
 #: With an estimate, a robot standing still keeps the pose it stopped at while its estimate
 #: stays within this many standard deviations of it.
 HOLD_POSE_SIGMAS = 2.0
+#: With an estimate and avoidance, a robot standing still takes its pose as no more certain
+#: than when it stopped (for its margins, its hold band and the pose it keeps), or than after
+#: this many measurements when it stopped on a younger filter (about as certain as a driving
+#: robot's): the filter of a robot at rest grows ever more certain (about 1 / sqrt(t)), and
+#: margins and bands that shrink with it move its goal and its team mates' (the barrier's
+#: goals and the potential's balance points, by more than the margin) until one drives again.
+MATURE_MEASUREMENTS = 20
 #: [s] With an estimate, a robot standing still damps the velocity it estimates, where that is
 #: within its noise, with this time constant: the plant has no friction to end a drift the
 #: estimate cannot tell from noise, and a slow damping feeds the wheels little of the noise.
@@ -158,6 +165,7 @@ class AgentCore:
         self._held_error = (0.0, 0.0)   # with an estimate: the law's error averaged standing
         self._held_noise = 0.0          # and the most noise seen in it since standing
         self._held_pose: tuple[float, float, float] | None = None   # the pose standing at
+        self._stood_sigmas: tuple[float, float] | None = None   # position, heading at the stop
         # The densities: the parameters' one, and those received (add() them to it); the
         # update in force at a step and its time (set by step_together before the cell).
         self.densities = DensitySchedule(still(config.density, frame_id=config.frame_id))
@@ -207,6 +215,7 @@ class AgentCore:
         self._previous = None
         self._holding = False
         self._held_pose = None
+        self._stood_sigmas = None
 
     def observe(self, measurement: Measurement) -> str:
         """Take a measurement of this robot; '' when it was taken, else why not (the caller
@@ -252,14 +261,22 @@ class AgentCore:
         est = self.estimator.estimate(now)
         if est is None:
             return None
-        self.spread = Spread(est.position_sigma, est.speed_sigma, est.yaw_rate_sigma)
         x, y, theta, v, w = est.state
+        position_sigma, heading_sigma = est.position_sigma, est.heading_sigma
+        if not (self._holding and cfg.avoidance != 'none'):
+            self._stood_sigmas = None
+        elif self._stood_sigmas is None or self.estimator.taken < MATURE_MEASUREMENTS:
+            self._stood_sigmas = (position_sigma, heading_sigma)
+        else:
+            position_sigma = max(position_sigma, self._stood_sigmas[0])
+            heading_sigma = max(heading_sigma, self._stood_sigmas[1])
+        self.spread = Spread(position_sigma, est.speed_sigma, est.yaw_rate_sigma)
         held = self._held_pose
         if not self._holding:
             self._held_pose = None
         elif held is None or \
-                math.hypot(x - held[0], y - held[1]) > HOLD_POSE_SIGMAS * est.position_sigma or \
-                abs(wrap_angle(theta - held[2])) > HOLD_POSE_SIGMAS * est.heading_sigma:
+                math.hypot(x - held[0], y - held[1]) > HOLD_POSE_SIGMAS * position_sigma or \
+                abs(wrap_angle(theta - held[2])) > HOLD_POSE_SIGMAS * heading_sigma:
             self._held_pose = (x, y, theta)
         else:
             # Standing, and not measurably moved: the pose it stopped at. The estimate of a
