@@ -136,22 +136,32 @@ def test_the_processes_of_a_run_share_no_memory_ports(tmp_path):
     runner = start_runner(out, 30, domain)
     try:
         assert wait_for_line(out / 'logs' / 'simulator.log', 'every agent is connected', 60)
-        assert len(runner_children(runner.pid, 'coverage_agents.nodes.agent')) == 3
+        assert len(runner_children(runner.pid, 'robot_')) == 3
         assert live_ports(domain) == []
     finally:
         stop(runner)
 
 
-def runner_children(runner_pid, module=''):
-    """The PIDs of the processes the runner ``runner_pid`` started as ``python -m module*``
-    (every one by default).
+def runner_children(runner_pid, name=''):
+    """The PIDs of the node processes the runner ``runner_pid`` started as forks of its fork
+    server whose name (/proc/PID/comm) starts with ``name`` (robot_, simulator, ...); with no
+    name, every process it started: the fork server, its forks, and its own children.
     """
-    children = open(f'/proc/{runner_pid}/task/{runner_pid}/children').read().split()
-    if not module:
-        return [int(p) for p in children]
-    return [int(p) for p in children
-            if any(arg.startswith(module.encode())
-                   for arg in Path(f'/proc/{p}/cmdline').read_bytes().split(b'\0'))]
+    def children(pid):
+        return [int(p) for p in open(f'/proc/{pid}/task/{pid}/children').read().split()]
+
+    found = []
+    for pid in children(runner_pid):
+        cmdline = Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
+        if b'coverage_sim.tools.forkserver' in cmdline:
+            forks = children(pid)
+            found += [p for p in forks
+                      if Path(f'/proc/{p}/comm').read_text().strip().startswith(name)]
+            if not name:
+                found.append(pid)
+        elif not name:
+            found.append(pid)
+    return found
 
 
 def test_a_stall_of_every_agent_delays_a_lockstep_tick_and_drops_nobody(tmp_path):
@@ -170,8 +180,8 @@ def test_a_stall_of_every_agent_delays_a_lockstep_tick_and_drops_nobody(tmp_path
             probe.node.create_subscription(
                 ClockMsg, '/clock', lambda m: clock.append(from_stamp(m.clock)), CLOCK_READER)
             assert probe.wait_for(lambda: clock[-1] >= 1.0, 60)
-        [sim] = runner_children(runner.pid, 'coverage_sim.world.simulator_node')
-        agents = runner_children(runner.pid, 'coverage_agents.nodes.agent')
+        [sim] = runner_children(runner.pid, 'simulator')
+        agents = runner_children(runner.pid, 'robot_')
         assert len(agents) == 3
         os.kill(sim, signal.SIGSTOP)
         time.sleep(0.5)                  # the agents answer the tick out, then wait

@@ -24,13 +24,15 @@ run = coverage_run
 
 @pytest.fixture(scope='module')
 def lockstep_runs(tmp_path_factory):
-    """Two equal runs, the second without authentication; the second shows its progress
-    lines (in stdout.txt of its output).
+    """Two equal runs, the second without authentication and with each process started by
+    python -m instead of forked from the fork server; the second shows its progress lines
+    (in stdout.txt of its output).
     """
     tmp = tmp_path_factory.mktemp('lockstep')
     args = ['--seed', '3', '--set', 'robots.count=5', '--duration', '6']
     return [run(tmp, 'run0', S1, *args),
-            run(tmp, 'run1', S1, *args, '--set', 'authentication=off', progress=True)]
+            run(tmp, 'run1', S1, *args, '--set', 'authentication=off', '--no-fork-server',
+                progress=True)]
 
 
 def test_lockstep_run_reproduces_the_reference_simulation(lockstep_runs):
@@ -45,7 +47,8 @@ def test_lockstep_run_reproduces_the_reference_simulation(lockstep_runs):
 
 
 def test_two_lockstep_runs_with_the_same_seed_are_identical(lockstep_runs):
-    # ... with and without authentication: the tags change no control
+    # ... with and without authentication, forked or not: the tags change no control, and
+    # a fork of the fork server is the process python -m would be
     a = read_bag(lockstep_runs[0][0] / 'bag')
     b = read_bag(lockstep_runs[1][0] / 'bag')
     assert a.states.shape == b.states.shape
@@ -56,6 +59,8 @@ def test_two_lockstep_runs_with_the_same_seed_are_identical(lockstep_runs):
     assert a_summary['states_verified'] and a_summary['states_accepted'] == 5 * 121
     assert not b_summary['states_verified'] and b_summary['rejected_samples'] == {}
     assert 'AUTHENTICATION IS OFF' in (unsigned / 'logs' / 'robot_0.log').read_text()
+    assert a_summary['fork_server'] and (signed / 'logs' / 'forkserver.log').is_file()
+    assert not b_summary['fork_server'] and not (unsigned / 'logs' / 'forkserver.log').exists()
 
 
 def test_scenario_1_run_converges_and_the_bag_holds_every_topic(lockstep_runs):
@@ -77,7 +82,8 @@ def test_scenario_1_run_converges_and_the_bag_holds_every_topic(lockstep_runs):
                 'min_pair_distance_m', 'collisions', 'boundary_exits', 'dropped_robots'):
         assert key in summary
     assert {p.name for p in (out / 'logs').iterdir()} == \
-        {'recorder.log', 'simulator.log', 'visualizer.log'} | {f'robot_{i}.log' for i in range(5)}
+        {'forkserver.log', 'recorder.log', 'simulator.log', 'visualizer.log'} | \
+        {f'robot_{i}.log' for i in range(5)}
 
 
 def test_the_progress_line_follows_the_agents_status_and_the_runner_costs_little(

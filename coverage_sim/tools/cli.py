@@ -42,6 +42,10 @@ def _add_run(sub: Any) -> None:
     run.add_argument('--hosts', metavar='FILE',
                      help='place the processes on hosts (network namespaces, YAML; see '
                           'docs/real_robots.md, "Robots on separate machines")')
+    run.add_argument('--no-fork-server', action='store_true',
+                     help='start each node process with python -m (it imports rclpy and the '
+                          'node modules itself) instead of forking it from one that imported '
+                          'them once')
     run.add_argument('--key', metavar='FILE',
                      help="the team's key file (coverage keys); default: a new one in the run "
                           'directory (team.key), none with --set authentication=off')
@@ -339,7 +343,8 @@ def _run(args: argparse.Namespace) -> int:
                        robots_per_process=args.robots_per_process,
                        markers=not args.no_markers,
                        live=(args.live_host, args.live_port) if args.live else None,
-                       placement=placement, key_file=args.key)
+                       placement=placement, key_file=args.key,
+                       fork_server=not args.no_fork_server)
     except ValueError as exc:   # raised before any process starts or anything is written
         print(f'coverage: {exc}', file=sys.stderr)
         return 2

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from coverage_sim.tools.forkserver import ForkedProcess, ForkServer, die_with_parent
 from coverage_sim.tools.hosts import Placement
 from coverage_sim.tools.run_setup import NodeCommand
 from coverage_sim.world.scenario import Scenario
@@ -28,26 +29,15 @@ from coverage_sim.world.scenario import Scenario
 SETPRIV = shutil.which('setpriv')
 
 
-def _die_with_parent() -> None:
-    """In a child, before exec: get SIGTERM when the runner dies (the fallback without
-    setpriv).
-    """
-    try:
-        import ctypes
-        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
 def dying_with_parent(cmd: list[str]) -> tuple[list[str], Callable[[], None] | None]:
     """``cmd`` as started so that the process gets SIGTERM when the runner's thread that
     started it ends, however it ends (Linux's parent-death signal), and the preexec_fn that
     needs: through setpriv (its PID is the command's: setpriv execs it), or without it by
-    :func:`_die_with_parent` in the child.
+    :func:`~coverage_sim.tools.forkserver.die_with_parent` in the child.
     """
     if SETPRIV is not None:
         return [SETPRIV, '--pdeathsig', 'TERM', '--', *cmd], None
-    return cmd, _die_with_parent
+    return cmd, die_with_parent
 
 
 @dataclass
@@ -55,7 +45,7 @@ class Child:
     """A process of the run."""
 
     name: str
-    process: subprocess.Popen[bytes]
+    process: subprocess.Popen[bytes] | ForkedProcess
     log: IO[bytes]
     role: str
     reported: bool = False
@@ -77,6 +67,8 @@ class Run:
     killed: list[str] = field(default_factory=list)
     #: the processes :meth:`stop` found already exited (nothing stopped them: they died)
     gone: list[str] = field(default_factory=list)
+    #: the fork server the node processes on this machine start from (:meth:`start_forks`)
+    forks: ForkServer | None = None
 
     def host_env(self, role: str, robots: tuple[int, ...] = ()
                  ) -> tuple[list[str], dict[str, str]]:
@@ -88,10 +80,40 @@ class Run:
         host = self.placement.host_of(role, robots)
         return host.prefix, self.placement.environment(host, self.env, self.out / 'hosts', role)
 
+    def start_forks(self, preload: list[str]) -> None:
+        """Start the fork server (:mod:`coverage_sim.tools.forkserver`) with ``preload``
+        imported: the node processes :meth:`start` starts on this machine are forks of it.
+        Its own output goes into logs/forkserver.log.
+        """
+        log = open(self.out / 'logs' / 'forkserver.log', 'ab')  # noqa: SIM115 - closed below
+        command, preexec = dying_with_parent(
+            [sys.executable, '-m', 'coverage_sim.tools.forkserver', *preload])
+        try:
+            self.forks = ForkServer.start(preload, self.env, log, command, preexec)
+        finally:
+            log.close()
+
+    def close_forks(self) -> None:
+        """End the fork server, if there is one."""
+        if self.forks is not None:
+            self.forks.close()
+            self.forks = None
+
     def start(self, name: str, role: str, module: str, ros_args: list[str],
               robots: tuple[int, ...] = ()) -> Child:
-        """Start one node process (on its host), its output into logs/<name>.log."""
+        """Start one node process (on its host), its output into logs/<name>.log: a fork of
+        the fork server when there is one and the process runs on this machine, else
+        ``python -m module``.
+        """
         prefix, env = self.host_env(role, robots)
+        if self.forks is not None and not prefix:
+            path = self.out / 'logs' / f'{name}.log'
+            log = open(path, 'ab')  # noqa: SIM115 - closed in stop
+            process = self.forks.spawn(module, ['--ros-args', *ros_args], env, str(path),
+                                       name=name)
+            child = Child(name, process, log, role, robots=robots)
+            self.children.append(child)
+            return child
         return self.start_command(name, role, [*prefix, sys.executable, '-m', module,
                                                '--ros-args', *ros_args], env, robots)
 

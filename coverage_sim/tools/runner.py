@@ -118,12 +118,13 @@ class Session:
                  robots_per_process: int = 1, markers: bool = True,
                  live: tuple[str, int] | None = None,
                  placement: Placement | None = None,
-                 key_file: str | Path | None = None) -> None:
+                 key_file: str | Path | None = None, fork_server: bool = True) -> None:
         """Set the run up: its environment (ValueError before anything is written), its
         directory and parameter files, and the commands of its processes.
         """
         self.scenario, self.out, self.mode, self.progress = scenario, out, mode, progress
         self.robots_per_process, self.live, self.placement = robots_per_process, live, placement
+        self.fork_server = fork_server
         agent_processes = -(-scenario.n_robots // robots_per_process)
         # simulator, recorder, the runner's own node, the visualizer and the live view
         participants = agent_processes + 3 + int(markers) + int(live is not None)
@@ -161,6 +162,10 @@ class Session:
         tick), then every process, the simulator last; (recorder, simulator).
         """
         run, placement = self.run, self.placement
+        if placement is None and self.fork_server:
+            # every node module of the run imported once (see coverage_sim.tools.forkserver)
+            modules = dict.fromkeys(c.module for c in self.commands)
+            run.start_forks([*modules, *([LIVE_MODULE] if self.live is not None else [])])
         if placement is not None:   # the runner is the operator's console, beside the sim
             enter_netns(placement.host_of('runner').netns)
             if placement.server is not None:
@@ -188,6 +193,8 @@ class Session:
             if self.warm is None and sim_t >= self.warm_t:
                 # The runner's own CPU too (its watcher takes the agents' status).
                 pids = [os.getpid(), *(c.process.pid for c in self.run.children)]
+                if self.run.forks is not None:
+                    pids.append(self.run.forks.process.pid)
                 self.warm = {pid: u[0] for pid in pids if (u := process_usage(pid)) is not None}
                 self.warm_sim = (int(self.watcher.sim['tick']),
                                  float(self.watcher.sim.get('cpu_s', 0.0)))
@@ -285,17 +292,22 @@ class Session:
             self.usage['runner'] = {'cpu_s': own[0], 'peak_mb': [own[1]], 'robots': 0,
                                     'cpu_s_steady': own[0] - self.warm[os.getpid()]
                                     if self.warm is not None else 0.0}
-        for c in self.run.children:
-            usage = process_usage(c.process.pid) if c.process.poll() is None else None
+        forks = self.run.forks
+        processes = [(c.role, c.process.pid, c.robots) for c in self.run.children
+                     if c.process.poll() is None]
+        if forks is not None:   # its CPU is the imports every process would make
+            processes.append(('forkserver', forks.process.pid, ()))
+        for name, pid, robots in processes:
+            usage = process_usage(pid)
             if usage is None:
                 continue
-            role = self.usage.setdefault(c.role, {'cpu_s': 0.0, 'peak_mb': [], 'robots': 0,
-                                                  'cpu_s_steady': 0.0})
+            role = self.usage.setdefault(name, {'cpu_s': 0.0, 'peak_mb': [], 'robots': 0,
+                                                'cpu_s_steady': 0.0})
             role['cpu_s'] += usage[0]
-            if self.warm is not None and c.process.pid in self.warm:
-                role['cpu_s_steady'] += usage[0] - self.warm[c.process.pid]
+            if self.warm is not None and pid in self.warm:
+                role['cpu_s_steady'] += usage[0] - self.warm[pid]
             role['peak_mb'].append(usage[1])
-            role['robots'] += len(c.robots)
+            role['robots'] += len(robots)
 
     def wait_for_last_answers(self) -> None:
         """Every live agent answers the last tick before anyone is stopped, so the bag holds
@@ -330,6 +342,7 @@ class Session:
         self.killed = self.run.stop([c for c in children if c.role == 'recorder'],
                                     RECORDER_CLOSE_TIMEOUT)
         self.run.stop([c for c in children if c.role == 'discovery'])
+        self.run.close_forks()
 
     def report(self, code: int) -> int:
         """Analyse the bag, write summary.json with what the runner measured, print the last
@@ -397,6 +410,7 @@ class Session:
             'bag_closed': bag_closed,
             'recorder_exit_code': recorders[0].process.returncode if recorders else None,
             'robots_per_process': self.robots_per_process,
+            'fork_server': self.fork_server and self.placement is None,
             # live robots whose status for the last tick the runner never heard
             'silent_at_end': sorted(self.silent),
             'hosts': describe(self.placement) if self.placement is not None else None,
@@ -422,7 +436,7 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
             domain_id: int | None = None, faults: list[Fault] | None = None,
             robots_per_process: int = 1, markers: bool = True,
             live: tuple[str, int] | None = None, placement: Placement | None = None,
-            key_file: str | Path | None = None) -> int:
+            key_file: str | Path | None = None, fork_server: bool = True) -> int:
     """Run the scenario; returns the exit code (0 ok, 1 simulator/recorder failure, 130 ^C).
 
     ``faults`` are injected when the simulator's clock passes their time (see :class:`Fault`);
@@ -434,10 +448,12 @@ def execute(scenario: Scenario, out: Path, mode: str, progress: bool = True,
     (--hosts) starts each process on its host (``ip netns exec``, the host's DDS profile) and
     moves the runner's own node into the simulator's network namespace. ``key_file``: the
     team's key (default: a new one in the run directory; none when the scenario says
-    ``authentication: off``).
+    ``authentication: off``). ``fork_server``: the node processes on this machine are forks
+    of one that imported their modules (:mod:`coverage_sim.tools.forkserver`), else each is
+    ``python -m MODULE``.
     """
     session = Session(scenario, out, mode, progress, domain_id, faults, robots_per_process,
-                      markers, live, placement, key_file)
+                      markers, live, placement, key_file, fork_server)
     stop = _stopper(session)
     previous_term = signal.signal(signal.SIGTERM, stop)
     # SIGINT (Ctrl-C, kill -INT) stops the run even when the runner was started with SIGINT
