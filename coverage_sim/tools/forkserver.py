@@ -26,6 +26,7 @@ itself).
 
 from __future__ import annotations
 
+import gc
 import importlib
 import json
 import math
@@ -40,8 +41,6 @@ import traceback
 from collections.abc import Callable
 from typing import IO, Any
 
-#: [s] How often the server looks for children that ended while no request comes.
-REAP_PERIOD = 0.02
 PR_SET_PDEATHSIG = 1
 PR_SET_NAME = 15
 
@@ -140,15 +139,25 @@ def serve(preload: list[str]) -> int:
     os.environ['OPENBLAS_NUM_THREADS'] = os.environ['OMP_NUM_THREADS'] = '1'
     for module in preload:
         importlib.import_module(module)
+    # What the imports made is the children's for good: out of the collector's sight, so no
+    # collection in a child walks (and copies, page by page) the server's objects.
+    gc.freeze()
     _send({'ready': len(preload)})
     children: set[int] = set()
     server = os.getpid()
     stdin = sys.stdin.buffer
     pending = b''
+    # A child's end wakes the loop (SIGCHLD through a wake-up pipe): no polling while idle.
+    wake, woken = os.pipe()
+    os.set_blocking(woken, False)
+    signal.set_wakeup_fd(woken)
+    signal.signal(signal.SIGCHLD, lambda signum, frame: None)
     while True:
-        readable, _, _ = select.select([stdin], [], [], REAP_PERIOD)
+        readable, _, _ = select.select([stdin, wake], [], [])
+        if wake in readable:
+            os.read(wake, 4096)
         _reap(children)
-        if not readable:
+        if stdin not in readable:
             continue
         chunk = os.read(stdin.fileno(), 65536)
         if not chunk:
@@ -166,6 +175,10 @@ def serve(preload: list[str]) -> int:
             if pid == 0:
                 code = 1
                 try:
+                    signal.set_wakeup_fd(-1)
+                    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+                    os.close(wake)
+                    os.close(woken)
                     code = _child(request, server)
                 finally:
                     try:
