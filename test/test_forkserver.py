@@ -22,9 +22,8 @@ def server(tmp_path):
                                                        os.environ.get('PYTHONPATH', '')]),
            'FORK_SERVER_ONLY': 'yes'}
     with open(tmp_path / 'server.log', 'ab') as log:
-        forks = ForkServer.start(['fork_child'], env, log,
-                                 [sys.executable, '-m', 'coverage_sim.tools.forkserver',
-                                  'fork_child'], None)
+        forks = ForkServer.start([sys.executable, '-m', 'coverage_sim.tools.forkserver',
+                                  'fork_child'], env, log, None)
     yield forks
     forks.close()
 

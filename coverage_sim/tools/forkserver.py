@@ -45,26 +45,27 @@ PR_SET_PDEATHSIG = 1
 PR_SET_NAME = 15
 
 
+def _prctl(option: int, value: int | bytes) -> None:
+    """Linux's prctl(option, value) for this process; nothing where there is no libc."""
+    try:
+        import ctypes
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(option, value)
+    except (OSError, AttributeError):
+        pass
+
+
 def _set_name(name: str) -> None:
     """Name the process (what ps -o comm, top and /proc/PID/comm show: its first 15 bytes);
     its command line stays the server's.
     """
-    try:
-        import ctypes
-        ctypes.CDLL('libc.so.6', use_errno=True).prctl(PR_SET_NAME, name.encode()[:15])
-    except (OSError, AttributeError):
-        pass
+    _prctl(PR_SET_NAME, name.encode()[:15])
 
 
 def die_with_parent(parent: int | None = None) -> None:
     """In a child: SIGTERM when its parent ends (Linux's parent-death signal); with the
     ``parent`` PID, also when the parent ended before the signal was set.
     """
-    try:
-        import ctypes
-        ctypes.CDLL('libc.so.6', use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except (OSError, AttributeError):
-        pass
+    _prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
     if parent is not None and os.getppid() != parent:
         os.kill(os.getpid(), signal.SIGTERM)
 
@@ -237,12 +238,11 @@ class ForkServer:
         self._lock = threading.Lock()
 
     @classmethod
-    def start(cls, preload: list[str], env: dict[str, str], log: IO[bytes],
-              command: list[str], preexec: Callable[[], None] | None,
-              timeout: float = 60.0) -> ForkServer:
-        """Start the server (``command``: how, e.g. through setpriv) and wait until it has
-        imported ``preload``; its own errors go to ``log``. RuntimeError if it does not
-        come up within ``timeout`` [s].
+    def start(cls, command: list[str], env: dict[str, str], log: IO[bytes],
+              preexec: Callable[[], None] | None, timeout: float = 60.0) -> ForkServer:
+        """Start the server (``command``: ``python -m coverage_sim.tools.forkserver
+        MODULE...``, maybe through setpriv) and wait until it has imported its modules; its
+        own errors go to ``log``. RuntimeError if it does not come up within ``timeout`` [s].
         """
         proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                 stderr=log, env=env, preexec_fn=preexec)

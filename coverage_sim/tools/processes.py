@@ -89,7 +89,7 @@ class Run:
         command, preexec = dying_with_parent(
             [sys.executable, '-m', 'coverage_sim.tools.forkserver', *preload])
         try:
-            self.forks = ForkServer.start(preload, self.env, log, command, preexec)
+            self.forks = ForkServer.start(command, self.env, log, preexec)
         finally:
             log.close()
 

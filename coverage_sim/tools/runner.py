@@ -124,7 +124,7 @@ class Session:
         """
         self.scenario, self.out, self.mode, self.progress = scenario, out, mode, progress
         self.robots_per_process, self.live, self.placement = robots_per_process, live, placement
-        self.fork_server = fork_server
+        self.fork_server = fork_server and placement is None   # --hosts: python -m on hosts
         agent_processes = -(-scenario.n_robots // robots_per_process)
         # simulator, recorder, the runner's own node, the visualizer and the live view
         participants = agent_processes + 3 + int(markers) + int(live is not None)
@@ -162,7 +162,7 @@ class Session:
         tick), then every process, the simulator last; (recorder, simulator).
         """
         run, placement = self.run, self.placement
-        if placement is None and self.fork_server:
+        if self.fork_server:
             # every node module of the run imported once (see coverage_sim.tools.forkserver)
             modules = dict.fromkeys(c.module for c in self.commands)
             run.start_forks([*modules, *([LIVE_MODULE] if self.live is not None else [])])
@@ -410,7 +410,7 @@ class Session:
             'bag_closed': bag_closed,
             'recorder_exit_code': recorders[0].process.returncode if recorders else None,
             'robots_per_process': self.robots_per_process,
-            'fork_server': self.fork_server and self.placement is None,
+            'fork_server': self.fork_server,
             # live robots whose status for the last tick the runner never heard
             'silent_at_end': sorted(self.silent),
             'hosts': describe(self.placement) if self.placement is not None else None,
