@@ -282,8 +282,15 @@ def test_twenty_percent_state_loss_in_realtime_still_converges(tmp_path):
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['mse_final'] < summary['mse_initial'] / 1000
     rows = np.genfromtxt(out / 'metrics.csv', delimiter=',', names=True)   # every tick
-    settled = rows['mse_m2'][rows['t_s'] >= 4.0]
-    assert len(settled) == 81
+    late = rows['t_s'] >= 4.0
+    settled = rows['mse_m2'][late]
+    # Every tick from 4 s to 8 s is in the bag but those a loaded machine made the simulator
+    # integrate without publishing (it publishes the newest of the ticks its timer is late
+    # for, and counts the others in /coverage/sim_status).
+    ticks = np.round(rows['t_s'][late] * 20).astype(int)
+    assert ticks[-1] == 160 and np.all(np.diff(ticks) >= 1)
+    assert summary['messages_missing'] == 0, summary['messages']
+    assert 81 - len(settled) <= read_bag(out).sim_status['ticks_behind'], summary['warnings']
     assert np.mean(settled < 1e-4) >= 0.9 and settled.max() < 1e-3
 
 
