@@ -113,7 +113,7 @@ AGENT_PARAMETERS: dict[str, tuple[Any, str]] = {
                                           '[rad/s^2], > 0.'),
     'model_acceleration_error': (0.1, 'Estimator: the share of a commanded acceleration its '
                                       'drive model may get wrong, >= 0.'),
-    'safety_sigmas': (5.0, 'With the estimator: the safety distances of both avoidance modes '
+    'safety_sigmas': (4.0, 'With the estimator: the safety distances of both avoidance modes '
                            'grow by this many standard deviations of the estimated positions, '
                            '>= 0.'),
     'hold_sigmas': (3.0, 'With the estimator: a robot standing still resumes only when its '
@@ -187,7 +187,7 @@ class AgentConfig:
     bounds: StateBounds
     pose_input: str = 'odometry'
     sensors: SensorModel = SensorModel(0.0, 0.0, 0.0, 0.0, 0.0, 0.0002, 0.002)
-    safety_sigmas: float = 5.0
+    safety_sigmas: float = 4.0
     hold_sigmas: float = 3.0
 
     @property
