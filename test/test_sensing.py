@@ -306,6 +306,25 @@ def test_a_robot_braking_on_a_young_estimate_does_not_brake_its_noise():
     assert res.tau_right < 0.0 and res.tau_left < 0.0
 
 
+def test_a_robot_starting_on_a_young_estimate_sends_no_torque_whatever_it_says():
+    # With avoidance, a robot drives only from its 10th measurement. Before, its estimate's
+    # noise passes for motion: its first measurements say 5 cm/s and 0.3 rad/s (beyond 3 of
+    # its standard deviations) of a robot at rest. Stopping that drove a robot backward at
+    # 2 cm/s into its neighbour; it sends no torque, and from the 10th it drives.
+    from coverage_agents.core.agent_core import START_MEASUREMENTS
+    core = AgentCore(agent_config({**NOISY_AGENT, 'avoidance': 'barrier'}))
+    for k in range(START_MEASUREMENTS + 1):
+        now = k * core.config.period
+        core.observe(Measurement(now, (1.0, 1.0, 0.3), (0.05, 0.3)))
+        own = core.own_state(now)
+        res = core.step(own, [], now)
+        if k == 0:                                        # beyond what its noise explains
+            assert own.v > 3 * core.spread.speed and own.w > 3 * core.spread.yaw_rate
+        if k < START_MEASUREMENTS - 1:
+            assert (res.tau_right, res.tau_left) == (0.0, 0.0), k
+    assert (res.tau_right, res.tau_left) != (0.0, 0.0)     # the 10th: the law drives it
+
+
 def test_a_standing_robots_damping_counts_the_plants_friction():
     from coverage_agents.core.agent_core import _standing_force
     # Within the noise (3 x 1 mm/s): a drift of 2 mm/s decays over 1 s, friction included.

@@ -356,10 +356,12 @@ class AgentCore:
         others = [(s.x, s.y) for s in neighbours]
         if self.estimator is not None and self.config.avoidance != 'none' and \
                 self.estimator.taken < START_MEASUREMENTS:
-            # Starting on a young estimate: stand (no torque on a noisy velocity either; a
-            # robot starts at rest, and damping the noise of its first estimates moved pairs
-            # placed 0.2 mm apart into contact).
-            tau_r, tau_l = self._stand(own, 0.0, dt, damp=False)
+            # Starting on a young estimate: stand, with no torque at all. A robot starts at
+            # rest (a restarted agent's too: the driver stopped it when the commands did),
+            # and the first estimates' noise passes for motion: damping it moved pairs placed
+            # 0.2 mm apart into contact, and stopping a velocity of 2.7 of its young standard
+            # deviations drove a robot at rest backward at 2 cm/s (3 cm noise).
+            tau_r, tau_l = self._stand(own, 0.0, dt, damp=False, stop=False)
             return StepResult(
                 tau_right=tau_r, tau_left=tau_l, cell=cell, moments=moments, target=target,
                 position_error=math.hypot(own.x - target[0], own.y - target[1]),
@@ -564,11 +566,11 @@ class AgentCore:
         return tau_r, tau_l
 
     def _stand(self, own: RobotState, theta_d: float, dt: float,
-               damp: bool = True) -> tuple[float, float]:
+               damp: bool = True, stop: bool = True) -> tuple[float, float]:
         """The torques of a robot standing still on an estimate: on each axis (v, w), what
         stops it within the tick by the estimate when its estimated velocity is beyond what
-        its noise explains (``hold_sigmas`` standard deviations), else a slow damping of it
-        (time constant HOLD_DAMPING; none unless ``damp``).
+        its noise explains (``hold_sigmas`` standard deviations; never unless ``stop``), else
+        a slow damping of it (time constant HOLD_DAMPING; none unless ``damp``).
         Stopping within the tick an axis that does not measurably move would feed the noise
         of the estimate to the wheels (and move a robot that stands); no torque at all would
         let a drift within the noise go on for ever (the plant need not have friction).
@@ -578,9 +580,10 @@ class AgentCore:
         model = cfg.model
         damping = HOLD_DAMPING if damp else math.inf
         self._previous = (0.0, 0.0, theta_d)
-        force = _standing_force(own.v, spread.speed, cfg.hold_sigmas, dt, model.mass,
+        sigmas = cfg.hold_sigmas if stop else math.inf
+        force = _standing_force(own.v, spread.speed, sigmas, dt, model.mass,
                                 model.friction_v, damping)
-        torque = _standing_force(own.w, spread.yaw_rate, cfg.hold_sigmas, dt, model.inertia,
+        torque = _standing_force(own.w, spread.yaw_rate, sigmas, dt, model.inertia,
                                  model.friction_w, damping)
         tau_r, tau_l = (0.0, 0.0) if force == torque == 0.0 else model.torques(force, torque)
         tau_r, tau_l = clamp(tau_r, cfg.torque_max), clamp(tau_l, cfg.torque_max)
