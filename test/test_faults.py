@@ -116,13 +116,14 @@ def test_a_killed_simulator_stops_the_run_and_the_bag_keeps_what_came_before(tmp
     assert np.all(np.isfinite(data.states))
 
 
-def start_runner(out, duration, domain=None):
+def start_runner(out, duration, domain=None, *args):
     """``coverage run`` of S1 with 3 robots for ``duration`` sim seconds into ``out``, in the
-    background (stdout and stderr piped), in ``domain`` (default: a private one).
+    background (stdout and stderr piped), in ``domain`` (default: a private one), with the
+    further command-line ``args``.
     """
     return subprocess.Popen([str(executable('coverage')), 'run', S1, '--out', str(out),
                              '--no-progress', '--set', 'robots.count=3', '--duration',
-                             str(duration)],
+                             str(duration), *args],
                             env=ros_env(private_domain() if domain is None else domain),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -202,6 +203,41 @@ def test_a_stall_of_every_agent_delays_a_lockstep_tick_and_drops_nobody(tmp_path
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['dropped_robots'] == []
     assert read_bag(out).t[-1] == 20.0
+
+
+def test_a_stalled_real_time_simulator_integrates_every_tick_and_publishes_the_newest(
+        tmp_path):
+    # The simulator stopped 0.4 s (SIGSTOP by PID, as a loaded machine holds a process): its
+    # timer wakes late, integrates every tick it is due (at most max_catchup_ticks, 5, a
+    # wake-up) and publishes the newest, counting the others in /coverage/sim_status. The bag
+    # then holds every tick published and none else, and the clock ends on time.
+    out = tmp_path / 'late'
+    domain = private_domain()
+    runner = start_runner(out, 6, domain, '--mode', 'realtime')
+    try:
+        with GraphNode(domain, 'late_probe') as probe:
+            clock = [0.0]
+            probe.node.create_subscription(
+                ClockMsg, '/clock', lambda m: clock.append(from_stamp(m.clock)), CLOCK_READER)
+            assert probe.wait_for(lambda: clock[-1] >= 2.0, 60)
+        [sim] = runner_children(runner.pid, 'simulator')
+        os.kill(sim, signal.SIGSTOP)
+        time.sleep(0.4)
+        os.kill(sim, signal.SIGCONT)
+        _, err = runner.communicate(timeout=120)
+    finally:
+        if runner.poll() is None:
+            stop(runner)
+    assert runner.returncode == 0, err + log_tails(out)
+    summary = json.loads((out / 'summary.json').read_text())
+    data = read_bag(out)
+    behind = data.sim_status['ticks_behind']
+    assert behind >= 4                               # 8 ticks due at once, 5 a wake-up
+    assert data.t[-1] == 6.0 and summary['messages_missing'] == 0
+    assert len(data.t) + behind == 121               # each tick integrated once
+    assert data.sim_status['published_ticks'] == len(data.t)
+    ticks = np.round(data.t * 20).astype(int)
+    assert np.all(np.diff(ticks) >= 1) and np.diff(ticks).max() >= 2
 
 
 def start_agent_0(tmp_path, domain, *params, container=False):
