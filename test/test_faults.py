@@ -128,6 +128,15 @@ def start_runner(out, duration, domain=None, *args):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def wait_for_clock(domain, t, timeout=60.0):
+    """True once /clock on ``domain`` has reached ``t`` sim seconds (within ``timeout``)."""
+    with GraphNode(domain, 'clock_probe') as probe:
+        clock = [0.0]
+        probe.node.create_subscription(
+            ClockMsg, '/clock', lambda m: clock.append(from_stamp(m.clock)), CLOCK_READER)
+        return probe.wait_for(lambda: clock[-1] >= t, timeout)
+
+
 def test_the_processes_of_a_run_share_no_memory_ports(tmp_path):
     # A process killed while it held a shared-memory port's mutex froze every writer to it
     # (config/fastdds/localhost.xml): a run's processes talk over loopback UDP only.
@@ -176,11 +185,7 @@ def test_a_stall_of_every_agent_delays_a_lockstep_tick_and_drops_nobody(tmp_path
     runner = start_runner(out, 20, domain)
     try:
         sim_log = out / 'logs' / 'simulator.log'
-        with GraphNode(domain, 'stall_probe') as probe:
-            clock = [0.0]
-            probe.node.create_subscription(
-                ClockMsg, '/clock', lambda m: clock.append(from_stamp(m.clock)), CLOCK_READER)
-            assert probe.wait_for(lambda: clock[-1] >= 1.0, 60)
+        assert wait_for_clock(domain, 1.0)
         [sim] = runner_children(runner.pid, 'simulator')
         agents = runner_children(runner.pid, 'robot_')
         assert len(agents) == 3
@@ -215,11 +220,7 @@ def test_a_stalled_real_time_simulator_integrates_every_tick_and_publishes_the_n
     domain = private_domain()
     runner = start_runner(out, 6, domain, '--mode', 'realtime')
     try:
-        with GraphNode(domain, 'late_probe') as probe:
-            clock = [0.0]
-            probe.node.create_subscription(
-                ClockMsg, '/clock', lambda m: clock.append(from_stamp(m.clock)), CLOCK_READER)
-            assert probe.wait_for(lambda: clock[-1] >= 2.0, 60)
+        assert wait_for_clock(domain, 2.0)
         [sim] = runner_children(runner.pid, 'simulator')
         os.kill(sim, signal.SIGSTOP)
         time.sleep(0.4)
