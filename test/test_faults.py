@@ -82,10 +82,12 @@ def test_a_killed_agent_is_dropped_and_the_rest_converge_without_it(tmp_path, mo
 
 
 def test_a_restarted_agent_rejoins_and_the_swarm_converges_with_n(tmp_path):
-    # Lockstep does not wait for a dropped robot, so the restarted process (a few wall
-    # seconds to start) rejoins some sim seconds after t = 3: leave it time to converge.
+    # Lockstep does not wait for a dropped robot, so the restarted process rejoins some
+    # seconds of wall time after t = 3 (3.3 s in CI), sim seconds that depend on the
+    # machine: four robots ran 11 sim seconds a wall second there, and robot 2 was back at
+    # 37.6 s. Paced at 4x at most, it is back within about 3 + 4 x 3.3 = 16 s.
     out, res = run(tmp_path, 'restart', '--duration', '40', '--fault', 'kill:robot_2@2',
-                   '--fault', 'restart:robot_2@3')
+                   '--fault', 'restart:robot_2@3', '--set', 'simulator.max_realtime_factor=4')
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['restarted_robots'] == [2]
     data = read_bag(out)

@@ -24,15 +24,15 @@ run = coverage_run
 
 @pytest.fixture(scope='module')
 def lockstep_runs(tmp_path_factory):
-    """Two equal runs, the second without authentication and with each process started by
-    python -m instead of forked from the fork server; the second shows its progress lines
-    (in stdout.txt of its output).
+    """Two equal runs, the second without authentication, with each process started by
+    python -m instead of forked from the fork server and paced at 3 sim seconds per wall
+    second at most; the second shows its progress lines (in stdout.txt of its output).
     """
     tmp = tmp_path_factory.mktemp('lockstep')
     args = ['--seed', '3', '--set', 'robots.count=5', '--duration', '6']
     return [run(tmp, 'run0', S1, *args),
             run(tmp, 'run1', S1, *args, '--set', 'authentication=off', '--no-fork-server',
-                progress=True)]
+                '--set', 'simulator.max_realtime_factor=3', progress=True)]
 
 
 def test_lockstep_run_reproduces_the_reference_simulation(lockstep_runs):
@@ -47,8 +47,9 @@ def test_lockstep_run_reproduces_the_reference_simulation(lockstep_runs):
 
 
 def test_two_lockstep_runs_with_the_same_seed_are_identical(lockstep_runs):
-    # ... with and without authentication, forked or not: the tags change no control, and
-    # a fork of the fork server is the process python -m would be
+    # ... with and without authentication, forked or not, paced or not: the tags change no
+    # control, a fork of the fork server is the process python -m would be, and a paced
+    # tick only waits before it goes out
     a = read_bag(lockstep_runs[0][0] / 'bag')
     b = read_bag(lockstep_runs[1][0] / 'bag')
     assert a.states.shape == b.states.shape
@@ -58,6 +59,10 @@ def test_two_lockstep_runs_with_the_same_seed_are_identical(lockstep_runs):
     assert (signed / 'team.key').is_file() and not (unsigned / 'team.key').exists()
     assert a_summary['states_verified'] and a_summary['states_accepted'] == 5 * 121
     assert not b_summary['states_verified'] and b_summary['rejected_samples'] == {}
+    # 6 s at 3x at most: tick 120 goes out 2 s after tick 0 or later (the runner's own wall
+    # clock starts when it sees tick 0, a few milliseconds late)
+    assert b_summary['simulation_wall_time_s'] >= 2.0 - 0.05
+    assert b_summary['real_time_factor'] <= 3.0 * 1.03
     assert 'AUTHENTICATION IS OFF' in (unsigned / 'logs' / 'robot_0.log').read_text()
     assert a_summary['fork_server'] and (signed / 'logs' / 'forkserver.log').is_file()
     assert not b_summary['fork_server'] and not (unsigned / 'logs' / 'forkserver.log').exists()

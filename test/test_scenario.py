@@ -43,6 +43,8 @@ BAD = [
     ('controller.comm_range=-1', 'comm_range'), ('simulator.barrier_timeout=0',
                                                   'simulator.barrier_timeout'),
     ('simulator.realtime_factor=0', 'simulator.realtime_factor'),
+    ('simulator.max_realtime_factor=-1', 'simulator.max_realtime_factor'),
+    ('simulator.max_realtime_factor=.inf', 'simulator.max_realtime_factor'),
     ('network.drop_probability=1.0', 'network.drop_probability'),
     ('network.delay=-1', 'network.delay'), ('robots.clearance=-1', 'robots.clearance'),
     ('duration=.nan', 'duration'), ('robot.mass=.inf', 'robot.mass'),

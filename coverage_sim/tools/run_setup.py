@@ -271,6 +271,7 @@ def prepare(scenario: Scenario, out: Path, mode: str, agent_processes: int = 0,
         'realtime_factor': scenario.realtime_factor,
         'command_timeout': scenario.command_timeout,
         'max_catchup_ticks': scenario.max_catchup_ticks,
+        'max_realtime_factor': scenario.max_realtime_factor,
         'command_interface': scenario.command_interface,
         'velocity_time_constant': scenario.velocity_time_constant,
         # Commands beyond the robots' limits are rejected; without limits, beyond what a

@@ -60,7 +60,7 @@ ROBOT_KEYS = {'radius', 'mass', 'inertia', 'wheel_radius', 'half_wheelbase', 'fr
 ROBOT_INTERFACE_KEYS = {'command_interface', 'velocity_time_constant', 'max_speed',
                         'max_yaw_rate'}
 SIMULATOR_KEYS = {'mode', 'substeps', 'barrier_timeout', 'realtime_factor', 'startup_timeout',
-                  'command_timeout', 'max_catchup_ticks'}
+                  'command_timeout', 'max_catchup_ticks', 'max_realtime_factor'}
 MODES = ('lockstep', 'realtime')
 #: Agent parameters a scenario's controller section may not set (they come from elsewhere).
 _CONTROLLER_FORBIDDEN = {'robot_id', 'radius', 'control_rate', 'domain_vertices',
@@ -95,6 +95,7 @@ class Scenario:
     command_timeout: float = 0.0        # [s] sim time, real time: older commands stop a robot
     #                                     (0: one control period)
     max_catchup_ticks: int = 5          # real time: ticks integrated per late wake-up at most
+    max_realtime_factor: float = 0.0    # lockstep: sim seconds per wall second at most (0: any)
     command_interface: str = 'torque'   # torque or velocity (robot.command_interface)
     velocity_time_constant: float = 0.0  # [s] velocity robots' first-order lag (0: ideal)
     velocity_limits: tuple[float, float] = (math.inf, math.inf)  # |v| [m/s], |w| [rad/s]
@@ -248,6 +249,7 @@ def resolve(raw: dict[str, Any]) -> Scenario:
                     realtime_factor=sim.realtime_factor, network=network,
                     command_timeout=sim.command_timeout,
                     max_catchup_ticks=sim.max_catchup_ticks,
+                    max_realtime_factor=sim.max_realtime_factor,
                     command_interface=robot.interface, velocity_time_constant=robot.lag,
                     velocity_limits=robot.velocity_limits, density_program=tuple(program),
                     authentication=authentication, sensing=sensing)
@@ -404,6 +406,7 @@ class _Simulator:
     startup_timeout: float              # [s] wall clock
     command_timeout: float              # [s] sim time
     max_catchup_ticks: int
+    max_realtime_factor: float
 
 
 def _simulator(raw: Mapping[str, Any], first: AgentConfig) -> _Simulator:
@@ -430,7 +433,9 @@ def _simulator(raw: Mapping[str, Any], first: AgentConfig) -> _Simulator:
         command_timeout=_number(sim.get('command_timeout', 0.0), 'simulator.command_timeout',
                                 minimum=0.0),
         max_catchup_ticks=int(_number(sim.get('max_catchup_ticks', 5),
-                                      'simulator.max_catchup_ticks', minimum=1, integer=True)))
+                                      'simulator.max_catchup_ticks', minimum=1, integer=True)),
+        max_realtime_factor=_number(sim.get('max_realtime_factor', 0.0),
+                                    'simulator.max_realtime_factor', minimum=0.0))
 
 
 def _sensing(raw: Mapping[str, Any], params: dict[str, Any], rate: float,

@@ -93,6 +93,9 @@ PARAMETERS = {
                              'velocity loop over a two-tick delay).'),
     'max_catchup_ticks': (5, 'Realtime: at most this many ticks integrated per wake-up when '
                              'the process was late (beyond, sim time falls behind the wall).'),
+    'max_realtime_factor': (0.0, 'Lockstep: at most this many sim seconds per wall second (a '
+                                 'tick waits for its wall time at that pace); 0: as fast as '
+                                 'the robots answer.'),
     'sensing_position_noise': (0.0, 'Sensing model: std dev of a measured x and y [m].'),
     'sensing_heading_noise': (0.0, 'Sensing model: std dev of a measured heading [rad].'),
     'sensing_velocity_noise': (0.0, 'Sensing model: std dev of a measured v [m/s].'),
@@ -180,6 +183,10 @@ class SimSetup:
         if self.max_catchup < 1:
             raise ValueError(f'max_catchup_ticks must be >= 1, got {self.max_catchup}')
         self.factor = float(p['realtime_factor'])
+        self.max_factor = float(p['max_realtime_factor'])
+        if not (math.isfinite(self.max_factor) and self.max_factor >= 0.0):
+            raise ValueError(f'max_realtime_factor must be a number >= 0, got '
+                             f'{p["max_realtime_factor"]}')
 
     def read_key(self, p: dict[str, Any]) -> None:
         """From the parameters ``p``: the team key (None: authentication off), its signer
@@ -272,6 +279,10 @@ class SimSetup:
             self.barrier_timer = self.create_timer(self.barrier_timeout, self.on_barrier_timeout,
                                                    clock=wall)
             self.barrier_timer.cancel()
+            if self.max_factor > 0.0:   # the pace: its period is set to each tick's wait
+                self.pace_timer = self.create_timer(self.dt / self.max_factor,
+                                                    self.on_pace_timer, clock=wall)
+                self.pace_timer.cancel()
         else:
             self.create_timer(self.dt / self.factor, self.on_realtime_timer, clock=wall)
         self.create_timer(WRITER_CHECK_PERIOD, self.check_writers, clock=wall)

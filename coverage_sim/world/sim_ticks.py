@@ -49,6 +49,7 @@ class TickLoop:
         self.stopped = np.zeros(n, dtype=bool)              # realtime: command timed out
         self.command_timeouts = 0                           # robots stopped so far (events)
         self.ticks_behind = 0                               # ticks integrated unpublished
+        self.pace_timer: Any = None                         # lockstep, max_realtime_factor
 
     def init_start(self, p: dict[str, Any]) -> None:
         """Set up the start-up wait from the parameters ``p`` (whom tick 0 waits for, how
@@ -211,8 +212,22 @@ class TickLoop:
         self.advance()
 
     def advance(self) -> None:
-        """Integrate one tick, then publish the next (or finish)."""
+        """Integrate one tick, then publish the next (or finish): at once, or with
+        ``max_realtime_factor`` no sooner than its wall time at that pace (:meth:`on_pace_timer`).
+        """
         self.integrate()
+        if self.pace_timer is not None:
+            wait = self.start_wall + self.tick * self.dt / self.max_factor - time.monotonic()
+            if wait > 0.0:
+                self.pace_timer.timer_period_ns = max(1, int(wait * 1e9))
+                self.pace_timer.reset()
+                return
+        self.publish_tick()
+
+    def on_pace_timer(self) -> None:
+        """Lockstep with ``max_realtime_factor``: the integrated tick's wall time has come."""
+        assert self.pace_timer is not None
+        self.pace_timer.cancel()
         self.publish_tick()
 
     def integrate(self) -> None:
