@@ -276,8 +276,10 @@ def test_an_agent_without_odometry_exits_3_after_its_timeout(tmp_path):
 
 
 def test_a_killed_recorder_leaves_a_bag_readable_up_to_its_last_flush(tmp_path):
+    # Paced at 4x at most: the ticks the simulator runs on while the runner's kill lands do
+    # not grow with the machine's speed (unpaced, 5 robots ran 200 ticks a wall second).
     out, res = run(tmp_path, 'rec', '--duration', '8', '--fault', 'kill:recorder@4',
-                   expect=1)
+                   '--set', 'simulator.max_realtime_factor=4', expect=1)
     assert 'the recorder exited with code -9' in res.stderr
     assert not (out / 'bag' / 'metadata.yaml').exists()
     ana = subprocess.run([str(executable('coverage')), 'analyze', str(out), '--no-figures'],
