@@ -334,3 +334,41 @@ def test_a_standing_robots_damping_counts_the_plants_friction():
     assert _standing_force(0.002, 0.001, 3.0, 0.05, 1.0, 0.0, math.inf) == 0.0   # no damping
     # Beyond it: stopped within the tick, the friction it meets compensated.
     assert _standing_force(0.01, 0.001, 3.0, 0.05, 1.0, 0.4, 1.0) == pytest.approx(-0.196)
+
+
+def test_a_start_after_a_stop_the_driver_never_applied_stays_within_the_speed_limit():
+    # Real time, measurements a tick late: a robot driving at v_max sends a stop that comes
+    # late to its driver, which applies no torque then (the robot coasts on). Its estimate
+    # takes the stop as done (v = 0), and the start that follows asked for v_max more than
+    # the robot had: 0.4 m/s in a real-time run. Limited, it ends the tick within v_max
+    # however the stop went, and once a measurement has shown what came, nothing is limited.
+    config = agent_config({**NOISY_AGENT, 'v_max': 0.2, 'measurement_latency': 0.05,
+                           'friction_v': 0.1})
+    core = AgentCore(config)
+    model, dt = config.model, config.period
+    truth = Plant([model], np.array([[1.0, 1.0, 0.0, 0.2, 0.0]]))
+    core.observe(Measurement(0.0, (1.0, 1.0, 0.0), (0.2, 0.0)))
+    stop = model.torques(-model.mass * 0.2 / dt + model.friction_v * 0.2, 0.0)
+    core._sent(dt, *stop)                          # sent at step time 0.05, arrives late
+    truth.step(np.zeros((1, 2)), dt)               # the driver applied nothing
+    core.observe(Measurement(dt, (1.0 + 0.2 * dt, 1.0, 0.0), (0.2, 0.0)))
+    own = core.own_state(2 * dt)
+    assert abs(own.v) < 0.01                       # the estimate: stopped
+    assert core.estimator.coasting_speed(2 * dt) == pytest.approx(float(truth.state[0, 3]),
+                                                                    abs=2e-3)
+    start = model.torques(model.mass * 0.2 / dt, 0.0)   # from 0 to v_max within the tick
+    unlimited = Plant([model], truth.state.copy())
+    unlimited.step(np.array([start]), dt)
+    assert unlimited.state[0, 3] > 0.35                 # what the start did unlimited
+    limited = core._within_speed_limit(own, *start, dt)
+    truth.step(np.array([limited]), dt)
+    assert abs(truth.state[0, 3]) <= 0.2 + 1e-3        # (the plant's friction is exact)
+    # Had the stop been applied (v = 0), the limited start still moves the robot forward
+    # no faster than v_max, and never backward.
+    applied = Plant([model], np.array([[1.0, 1.0, 0.0, 0.0, 0.0]]))
+    applied.step(np.array([limited]), dt)
+    assert 0.0 <= applied.state[0, 3] <= 0.2 + 1e-3
+    # Once a measurement taken after the stop has come, every command is confirmed.
+    core.observe(Measurement(2 * dt, (1.0 + 0.4 * dt, 1.0, 0.0), (0.2, 0.0)))
+    assert core.estimator.coasting_speed(3 * dt) is None
+    assert core._within_speed_limit(core.own_state(3 * dt), *start, dt) == start

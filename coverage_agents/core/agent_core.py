@@ -558,6 +558,7 @@ class AgentCore:
             self._previous = (v_d, w_d, command.theta_d)
         tau_r, tau_l = computed_torque(cfg.model, own.v, own.w, ref_v, ref_w, dv_d, dw_d,
                                        cfg.k_torque)
+        tau_r, tau_l = self._within_speed_limit(own, tau_r, tau_l, dt)
         tau_r = clamp(tau_r, cfg.torque_max)
         tau_l = clamp(tau_l, cfg.torque_max)
         if not (math.isfinite(tau_r) and math.isfinite(tau_l)):
@@ -586,9 +587,40 @@ class AgentCore:
         torque = _standing_force(own.w, spread.yaw_rate, sigmas, dt, model.inertia,
                                  model.friction_w, damping)
         tau_r, tau_l = (0.0, 0.0) if force == torque == 0.0 else model.torques(force, torque)
+        if stop:
+            tau_r, tau_l = self._within_speed_limit(own, tau_r, tau_l, dt)
         tau_r, tau_l = clamp(tau_r, cfg.torque_max), clamp(tau_l, cfg.torque_max)
         self._sent(own.stamp, tau_r, tau_l)
         return tau_r, tau_l
+
+    def _within_speed_limit(self, own: RobotState, tau_r: float, tau_l: float, dt: float
+                            ) -> tuple[float, float]:
+        """The torques (right, left) [N m], their forward force limited so that the robot ends
+        the tick within its speed limit also if the commands no measurement has confirmed yet
+        were not applied (:meth:`Estimator.coasting_speed`; the yaw torque is kept).
+
+        With late measurements the estimate takes the last commands as applied. A real-time
+        driver applies none that came late (or was lost), and the robot's speed is then
+        another: s3_bimodal_barrier in real time with the target noise, a robot's stop came
+        late, its estimate took it as done, and the start that followed took the robot from
+        0.2 to 0.4 m/s, twice its limit. Without latency, or with every command confirmed,
+        nothing changes.
+        """
+        cfg = self.config
+        if self.estimator is None or not dt > 0.0:
+            return tau_r, tau_l
+        v_b = self.estimator.coasting_speed(own.stamp)
+        if v_b is None or not math.isfinite(v_b):
+            return tau_r, tau_l
+        model = cfg.model
+        limit = cfg.speed_limit
+        force, torque = model.wrench(tau_r, tau_l)
+        # v_b + (force - friction v_b) dt / mass within [-limit, limit]
+        high = model.mass * (limit - v_b) / dt + model.friction_v * v_b
+        low = model.mass * (-limit - v_b) / dt + model.friction_v * v_b
+        if low <= force <= high:
+            return tau_r, tau_l
+        return model.torques(min(high, max(low, force)), torque)
 
     def _sent(self, stamp: float, first: float, second: float) -> None:
         """Tell the estimator the command sent at ``stamp`` (torques, or velocities)."""

@@ -198,6 +198,24 @@ class Estimator:
                         yaw_rate_sigma=math.sqrt(max(p[W][W], 0.0)),
                         heading_sigma=math.sqrt(max(p[THETA][THETA], 0.0)))
 
+    def coasting_speed(self, now: float) -> float | None:
+        """The forward speed [m/s] at ``now`` if none of the commands that no measurement has
+        confirmed yet was applied, or None when every command sent is confirmed (or nothing
+        is known yet).
+
+        A command is confirmed by a measurement taken after it started; one starting at or
+        after the newest measurement is not. A torque driver applies a command only over
+        the tick it answers, and only when it came in time: a late or lost one leaves the
+        robot coasting, no torque at all. :meth:`estimate` takes every command as applied (as
+        it almost always is); between the two lies the speed the robot may be at.
+        """
+        if self._s is None or self.velocity_commanded or \
+                not any(entry[0] >= self._t for entry in self._inputs):
+            return None
+        if now <= self._t:
+            return self._s[V]
+        return self._propagate(self._s, self._p, now - self._t, None)[0][V]
+
     def command(self, start: float, first: float, second: float) -> None:
         """The command applied from ``start`` [s] on: wheel torques (right, left) [N m], or
         for a velocity-commanded robot (v [m/s], w [rad/s]). A command that does not start
