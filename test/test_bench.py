@@ -101,7 +101,8 @@ def test_the_ab_table_runs_each_pair_side_by_side_and_says_what_b_changed(tmp_pa
     res = subprocess.run([str(executable('coverage')), 'bench', '--out', str(out), '--only',
                           '9', '--ab-pairs', '1', '--ab-n', '3', '--ab-case', 's1_gaussian',
                           '--ab-duration', '4', '--ab', 'authentication=off',
-                          '--ab-domain-b', str(private_domain())],
+                          '--ab-domain-b', str(private_domain()),
+                          '--set', 'simulator.max_realtime_factor=2'],
                          capture_output=True, text=True, timeout=300,
                          env=ros_env(private_domain()))
     assert res.returncode == 0, res.stderr
@@ -114,6 +115,9 @@ def test_the_ab_table_runs_each_pair_side_by_side_and_says_what_b_changed(tmp_pa
         # uses about 2 ms a tick, two steps over the 9 or so steady ticks of a 1-s run (it once
         # read 0 there), 13 over the 59 of a 4-s run. The runner and the visualizer (the
         # runner reads its 3 statuses a tick only when it needs them) may still read 0.
+        # The runs are paced at 2x: unpaced, 3 robots ran the steady 3 s in well under a
+        # second of wall time, and on a loaded machine (a fresh-clone run with two busy
+        # loops beside) the recorder of B read 0 within that window while A's read 0.9.
         if role in ('runner', 'visualizer') and not (a > 0 and b > 0):
             assert a >= 0 and b >= 0 and math.isnan(float(r['ratio_median'])), r
             continue
