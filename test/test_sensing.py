@@ -354,8 +354,9 @@ def test_a_start_after_a_stop_the_driver_never_applied_stays_within_the_speed_li
     core.observe(Measurement(dt, (1.0 + 0.2 * dt, 1.0, 0.0), (0.2, 0.0)))
     own = core.own_state(2 * dt)
     assert abs(own.v) < 0.01                       # the estimate: stopped
-    assert core.estimator.coasting_speed(2 * dt) == pytest.approx(float(truth.state[0, 3]),
-                                                                    abs=2e-3)
+    slowest, fastest = core.estimator.speed_range(2 * dt)
+    assert slowest == pytest.approx(own.v, abs=1e-9)         # the stop applied
+    assert fastest == pytest.approx(float(truth.state[0, 3]), abs=2e-3)   # or not
     start = model.torques(model.mass * 0.2 / dt, 0.0)   # from 0 to v_max within the tick
     unlimited = Plant([model], truth.state.copy())
     unlimited.step(np.array([start]), dt)
@@ -370,5 +371,44 @@ def test_a_start_after_a_stop_the_driver_never_applied_stays_within_the_speed_li
     assert 0.0 <= applied.state[0, 3] <= 0.2 + 1e-3
     # Once a measurement taken after the stop has come, every command is confirmed.
     core.observe(Measurement(2 * dt, (1.0 + 0.4 * dt, 1.0, 0.0), (0.2, 0.0)))
-    assert core.estimator.coasting_speed(3 * dt) is None
+    assert core.estimator.speed_range(3 * dt) is None
     assert core._within_speed_limit(core.own_state(3 * dt), *start, dt) == start
+
+
+def test_the_speed_range_spans_every_outcome_of_the_unconfirmed_commands():
+    # A lost measurement leaves two commands unconfirmed: a start and a stop. The robot may be
+    # at rest (both or neither applied), at v_max (the start alone) or backing (the stop alone).
+    config = agent_config({**NOISY_AGENT, 'v_max': 0.2, 'measurement_latency': 0.05})
+    core = AgentCore(config)
+    model, dt = config.model, config.period
+    core.observe(Measurement(0.0, (1.0, 1.0, 0.0), (0.0, 0.0)))
+    core._sent(dt, *model.torques(model.mass * 0.2 / dt, 0.0))         # start
+    core._sent(2 * dt, *model.torques(-model.mass * 0.2 / dt, 0.0))    # stop
+    slowest, fastest = core.estimator.speed_range(3 * dt)
+    assert slowest == pytest.approx(-0.2) and fastest == pytest.approx(0.2)
+    assert abs(core.own_state(3 * dt).v) < 1e-9                     # the estimate: both
+    # Any start now is held to what leaves the fastest case within v_max.
+    limited = core._within_speed_limit(core.own_state(3 * dt),
+                                       *model.torques(model.mass * 0.2 / dt, 0.0), dt)
+    assert model.wrench(*limited)[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_lossy_torque_driver_leaves_every_robot_within_its_speed_limit(monkeypatch):
+    # The reference engine with a driver that loses 5 % of the commands (seeded; a lost one
+    # applies no torque, as a real-time driver does with a late one), the target noise and
+    # the estimator of real time (acceleration error 1), s3_gaussian: without the limit a
+    # lost stop followed by a start drove robots at 0.30 m/s (v_max 0.2); with it 0.219
+    # (tracking on the noisy estimate reaches 0.21-0.22 without any loss).
+    from coverage_sim.world import reference
+    original = Plant.step
+    ticks = iter(range(10**6))
+
+    def lossy(self, torques, dt, active=None):
+        lost = np.random.default_rng([1, next(ticks)]).random(len(torques)) < 0.05
+        return original(self, np.where(lost[:, None], 0.0, torques), dt, active)
+
+    monkeypatch.setattr(Plant, 'step', lossy)
+    sc = load_scenario(SCENARIOS / 's3_gaussian.yaml',
+                       TARGET + ['controller.model_acceleration_error=1'], seed=1)
+    res = reference.simulate(sc, ticks=200)
+    assert np.abs(res.states[:, :, 3]).max() <= sc.agent(0).v_max + 0.03   # tracking noise

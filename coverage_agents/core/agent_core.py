@@ -125,6 +125,12 @@ def _within_noise(velocity: float, sigma: float, sigmas: float) -> bool:
     return abs(velocity) <= sigmas * sigma
 
 
+#: Share of the speed limit below which the spread of the speeds a robot may have (the
+#: outcomes of its unconfirmed commands) is left to the law
+#: (:meth:`AgentCore._within_speed_limit`).
+SPEED_RANGE_TOLERANCE = 0.05
+
+
 def _standing_force(velocity: float, sigma: float, sigmas: float, dt: float, inertia: float,
                     friction: float, damping: float) -> float:
     """The force [N] (torque [N m]) on one axis of a robot standing on an estimate, whose
@@ -596,8 +602,8 @@ class AgentCore:
     def _within_speed_limit(self, own: RobotState, tau_r: float, tau_l: float, dt: float
                             ) -> tuple[float, float]:
         """The torques (right, left) [N m], their forward force limited so that the robot ends
-        the tick within its speed limit also if the commands no measurement has confirmed yet
-        were not applied (:meth:`Estimator.coasting_speed`; the yaw torque is kept).
+        the tick within its speed limit whichever of the commands no measurement has
+        confirmed yet were applied (:meth:`Estimator.speed_range`; the yaw torque is kept).
 
         With late measurements the estimate takes the last commands as applied. A real-time
         driver applies none that came late (or was lost), and the robot's speed is then
@@ -609,18 +615,26 @@ class AgentCore:
         cfg = self.config
         if self.estimator is None or not dt > 0.0:
             return tau_r, tau_l
-        v_b = self.estimator.coasting_speed(own.stamp)
-        if v_b is None or not math.isfinite(v_b):
+        speeds = self.estimator.speed_range(own.stamp)
+        if speeds is None or not (math.isfinite(speeds[0]) and math.isfinite(speeds[1])):
             return tau_r, tau_l
         model = cfg.model
         limit = cfg.speed_limit
+        if speeds[1] - speeds[0] <= SPEED_RANGE_TOLERANCE * limit:
+            # what the commands left unconfirmed changes less than tracking on a noisy
+            # estimate does: the law's own command stands (a robot cruising at v_max whose
+            # estimate reads a hair above it is not braked for it)
+            return tau_r, tau_l
         force, torque = model.wrench(tau_r, tau_l)
-        # v_b + (force - friction v_b) dt / mass within [-limit, limit]
-        high = model.mass * (limit - v_b) / dt + model.friction_v * v_b
-        low = model.mass * (-limit - v_b) / dt + model.friction_v * v_b
+        # v + (force - friction v) dt / mass within [-limit, limit] for v in the range
+        slowest, fastest = speeds
+        high = model.mass * (limit - fastest) / dt + model.friction_v * fastest
+        low = model.mass * (-limit - slowest) / dt + model.friction_v * slowest
         if low <= force <= high:
             return tau_r, tau_l
-        return model.torques(min(high, max(low, force)), torque)
+        # (a range wider than twice the limit: the force that leaves it centred on zero)
+        bounded = 0.5 * (low + high) if low > high else min(high, max(low, force))
+        return model.torques(bounded, torque)
 
     def _sent(self, stamp: float, first: float, second: float) -> None:
         """Tell the estimator the command sent at ``stamp`` (torques, or velocities)."""

@@ -198,23 +198,44 @@ class Estimator:
                         yaw_rate_sigma=math.sqrt(max(p[W][W], 0.0)),
                         heading_sigma=math.sqrt(max(p[THETA][THETA], 0.0)))
 
-    def coasting_speed(self, now: float) -> float | None:
-        """The forward speed [m/s] at ``now`` if none of the commands that no measurement has
-        confirmed yet was applied, or None when every command sent is confirmed (or nothing
-        is known yet).
+    def speed_range(self, now: float) -> tuple[float, float] | None:
+        """The least and the greatest forward speed [m/s] the robot may have at ``now``,
+        whichever of the commands no measurement has confirmed yet were applied, or None when
+        every command sent is confirmed (or nothing is known yet, or the robot is
+        velocity-commanded).
 
         A command is confirmed by a measurement taken after it started; one starting at or
-        after the newest measurement is not. A torque driver applies a command only over
-        the tick it answers, and only when it came in time: a late or lost one leaves the
-        robot coasting, no torque at all. :meth:`estimate` takes every command as applied (as
-        it almost always is); between the two lies the speed the robot may be at.
+        after the newest measurement is not. A torque driver applies a command only when it
+        came in time: a late or lost one leaves the robot coasting, no torque at all.
+        :meth:`estimate` takes every command as applied (as it almost always is), and its
+        speed lies in the range.
         """
         if self._s is None or self.velocity_commanded or \
                 not any(entry[0] >= self._t for entry in self._inputs):
             return None
-        if now <= self._t:
-            return self._s[V]
-        return self._propagate(self._s, self._p, now - self._t, None)[0][V]
+        drive = self.drive
+        low = high = self._s[V]
+        t = self._t
+        # the command covering the newest measurement (confirmed), then the others in turn
+        k = -1
+        while k + 1 < len(self._inputs) and self._inputs[k + 1][0] <= t:
+            k += 1
+        while t < now:
+            nxt = self._inputs[k + 1][0] if k + 1 < len(self._inputs) else math.inf
+            end = min(now, nxt)
+            h = end - t
+            if h > 0.0:
+                entry = self._input_at(k)
+                force = 0.0 if entry is None else entry[1]
+                if entry is not None and entry[0] >= self._t:   # applied, or not at all
+                    up, down = max(force, 0.0), min(force, 0.0)
+                else:
+                    up = down = force
+                high += h * (up - drive.friction_v * high) / drive.mass
+                low += h * (down - drive.friction_v * low) / drive.mass
+            t = end
+            k += 1 if end == nxt else 0
+        return low, high
 
     def command(self, start: float, first: float, second: float) -> None:
         """The command applied from ``start`` [s] on: wheel torques (right, left) [N m], or
