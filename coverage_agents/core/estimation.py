@@ -28,6 +28,7 @@ was moved, or the model is wrong) restarts the filter from that measurement.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 from coverage_agents.core.control import wrap_angle
@@ -215,26 +216,14 @@ class Estimator:
             return None
         drive = self.drive
         low = high = self._s[V]
-        t = self._t
-        # the command covering the newest measurement (confirmed), then the others in turn
-        k = -1
-        while k + 1 < len(self._inputs) and self._inputs[k + 1][0] <= t:
-            k += 1
-        while t < now:
-            nxt = self._inputs[k + 1][0] if k + 1 < len(self._inputs) else math.inf
-            end = min(now, nxt)
-            h = end - t
-            if h > 0.0:
-                entry = self._input_at(k)
-                force = 0.0 if entry is None else entry[1]
-                if entry is not None and entry[0] >= self._t:   # applied, or not at all
-                    up, down = max(force, 0.0), min(force, 0.0)
-                else:
-                    up = down = force
-                high += h * (up - drive.friction_v * high) / drive.mass
-                low += h * (down - drive.friction_v * low) / drive.mass
-            t = end
-            k += 1 if end == nxt else 0
+        for h, entry in self._spans(self._t, now):
+            force = 0.0 if entry is None else entry[1]
+            if entry is not None and entry[0] >= self._t:   # applied, or not at all
+                up, down = max(force, 0.0), min(force, 0.0)
+            else:                                           # confirmed (or coasting)
+                up = down = force
+            high += h * (up - drive.friction_v * high) / drive.mass
+            low += h * (down - drive.friction_v * low) / drive.mass
         return low, high
 
     def command(self, start: float, first: float, second: float) -> None:
@@ -298,8 +287,16 @@ class Estimator:
                  ) -> tuple[list[float], Matrix]:
         """(s, P) moved from ``t0`` to ``t1`` through the commands (copies)."""
         s, p = list(s0), [list(row) for row in p0]
+        for h, entry in self._spans(t0, t1):
+            s, p = self._propagate(s, p, h, entry)
+        return s, p
+
+    def _spans(self, t0: float, t1: float) -> Iterator[tuple[float, _Input | None]]:
+        """The intervals from ``t0`` to ``t1`` over which one command holds: (length [s],
+        the command, or None before the first: the robot coasts), in order. The first is
+        covered by the last command starting at or before ``t0``.
+        """
         t = t0
-        # the command covering t0: the last one starting at or before it (none: coast)
         k = -1
         while k + 1 < len(self._inputs) and self._inputs[k + 1][0] <= t0:
             k += 1
@@ -307,10 +304,9 @@ class Estimator:
             nxt = self._inputs[k + 1][0] if k + 1 < len(self._inputs) else math.inf
             end = min(t1, nxt)
             if end > t:
-                s, p = self._propagate(s, p, end - t, self._input_at(k))
+                yield end - t, self._input_at(k)
             t = end
             k += 1 if end == nxt else 0
-        return s, p
 
     def _propagate(self, s: list[float], p: Matrix, h: float, command: _Input | None
                    ) -> tuple[list[float], Matrix]:
