@@ -315,3 +315,16 @@ def test_a_real_time_run_that_did_not_keep_up_says_so_and_what_lowers_the_cost()
     assert len(lateness_report({**kept, 'within_one_period_from_start_up': None})) == 2
     # lockstep has no late command; nothing is said
     assert lateness_report({**run, 'mode': 'lockstep'}) == []
+
+
+def test_a_run_whose_robot_drove_past_its_speed_limit_says_so():
+    from coverage_sim.tools.runner import SPEED_SLACK, speed_report
+    # the real-time run whose late stop drove a robot at 0.40 m/s with v_max 0.2
+    warning, = speed_report({'max_abs_v': 0.403}, 0.2)
+    assert 'WARNING' in warning and '0.403 m/s, 2.02 times its v_max of 0.2 m/s' in warning
+    # tracking on a noisy estimate overshoots by a few per cent: not warned about
+    assert speed_report({'max_abs_v': 0.216}, 0.2) == []
+    assert speed_report({'max_abs_v': 0.2 * (1 + SPEED_SLACK)}, 0.2) == []
+    # no limit, or nothing measured: nothing to say
+    assert speed_report({'max_abs_v': 3.0}, 0.0) == []
+    assert speed_report({}, 0.2) == []

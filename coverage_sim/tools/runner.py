@@ -49,6 +49,8 @@ RECORDER_CLOSE_TIMEOUT = 120.0
 WARMUP_S = 1.0
 #: Wall seconds to wait after the last tick for every live agent's answer to it.
 FINAL_ANSWER_TIMEOUT = 10.0
+#: Share over v_max of a robot's true speed beyond which a run warns (speed_report).
+SPEED_SLACK = 0.25
 #: [s] Real time: an agent has answered the end when its newest status is at most this much
 #: older than the last tick. A robot does not step on a measurement its sensor lost, so with
 #: sensing dropouts the last tick often goes unanswered; waiting for it held every such run
@@ -380,7 +382,8 @@ class Session:
                   f'{missing}', file=sys.stderr)
         result['messages_missing'] = sum(missing.values())
         (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
-        for line in lateness_report(result):
+        for line in [*lateness_report(result),
+                     *speed_report(result, self.scenario.agent(0).v_max)]:
             print(line, file=sys.stderr)
         rtf = result['real_time_factor']
         print(f'[coverage] done in {wall:.1f} s wall (real-time factor '
@@ -487,6 +490,21 @@ def last_error(log: Path) -> str:
         if line.startswith('[ERROR]'):
             return line.split(']: ', 1)[-1].strip()
     return ''
+
+
+def speed_report(result: dict[str, Any], v_max: float) -> list[str]:
+    """A warning when a robot's true speed went beyond SPEED_SLACK over the team's ``v_max``
+    (none without a limit): the robots' driver applies no speed limit of its own, so this
+    says that commands drove a robot faster than its controller allows (tracking on a
+    noisy estimate overshoots by a few per cent).
+    """
+    fastest = result.get('max_abs_v')
+    if not v_max > 0.0 or not isinstance(fastest, (int, float)) or \
+            not fastest > (1.0 + SPEED_SLACK) * v_max:
+        return []
+    return [f'[coverage] WARNING: a robot drove at {fastest:.3f} m/s, {fastest / v_max:.2f} '
+            f'times its v_max of {v_max:g} m/s (max_abs_v in summary.json; `coverage analyze '
+            f"DIR` draws each robot's v in figures/torques_velocities.png)"]
 
 
 def lateness_report(result: dict[str, Any]) -> list[str]:
