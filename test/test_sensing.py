@@ -257,6 +257,42 @@ def test_a_robot_standing_on_its_estimate_damps_a_drift_within_its_noise(monkeyp
     assert coasting[0] and coasting[1] > 0.0035 and coasting[2] > 3.5e-4
 
 
+def test_a_standing_robot_keeps_the_pose_it_stopped_at(monkeypatch):
+    # Alone at its centroid on noisy measurements, on a plant without friction, for 25 s.
+    # The pose it keeps (and sends its team) changes when its estimate leaves 2 standing
+    # deviations of it; every change moves its team mates' goals. Steering back to the kept
+    # pose (HOLD_POSE_SPRING) keeps its estimate within them; damping its velocity alone
+    # lets the estimate wander off (in a team of 20, three times the changes).
+    def kept_poses(spring, seed):
+        monkeypatch.setattr('coverage_agents.core.agent_core.HOLD_POSE_SPRING', spring)
+        config = agent_config({**NOISY_AGENT, 'goal_tolerance': 0.005,
+                               'avoidance': 'potential'})
+        core = AgentCore(config)
+        rng = np.random.default_rng(seed)
+        plant = Plant([config.model], np.array([[1.0, 1.0, 0.3, 0.0, 0.0]]))
+        poses, standing = set(), 0
+        for k in range(600):
+            now = k * config.period
+            x, y, th, v, w = plant.state[0]
+            n = rng.standard_normal(5) * [0.01, 0.01, 0.02, 0.01, 0.05]
+            core.observe(Measurement(now, (x + n[0], y + n[1], th + n[2]),
+                                     (v + n[3], w + n[4])))
+            own = core.own_state(now)
+            res = core.step(own, [], now)
+            if k >= 100:
+                standing += core._holding
+                poses.add((own.x, own.y, own.theta))
+            plant.step(np.array([[res.tau_right, res.tau_left]]), config.period)
+        assert standing == 500, seed
+        return len(poses)
+
+    seeds = range(1, 9)
+    steered = [kept_poses(2.0, seed) for seed in seeds]
+    damped = [kept_poses(math.inf, seed) for seed in seeds]
+    assert max(steered) <= 2 and sum(steered) <= 9          # 7 of 8 keep a single pose
+    assert sum(damped) >= 14 and sum(n > 1 for n in damped) >= 5
+
+
 def test_a_standing_robot_is_no_more_certain_of_its_pose_than_when_it_stopped():
     # Alone near its centroid on noisy measurements, it stands from its first ticks on. Its
     # filter grows ever more certain (about 1 / sqrt(t)); with avoidance, the spread its

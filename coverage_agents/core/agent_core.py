@@ -79,6 +79,12 @@ MATURE_MEASUREMENTS = 20
 #: within its noise, with this time constant: the plant has no friction to end a drift the
 #: estimate cannot tell from noise, and a slow damping feeds the wheels little of the noise.
 HOLD_DAMPING = 1.0
+#: [s] With an estimate, a robot standing still also steers back to the pose it keeps
+#: (HOLD_POSE_SIGMAS), along its heading and in heading, with this time constant: damping
+#: alone lets the velocity the estimate cannot tell from noise integrate into a drift (up to
+#: 1 cm in 10 s in s3_gaussian, seed 36, with the issue's target noise), which moves the
+#: potential's balance points of its team mates until one of them drives again late.
+HOLD_POSE_SPRING = 2.0
 #: With an estimate and avoidance, a robot drives only once its filter has taken this many
 #: measurements: the first ones leave it about as uncertain as a single measurement, and
 #: random starts put pairs millimetres from contact.
@@ -132,16 +138,17 @@ SPEED_RANGE_TOLERANCE = 0.05
 
 
 def _standing_force(velocity: float, sigma: float, sigmas: float, dt: float, inertia: float,
-                    friction: float, damping: float) -> float:
+                    friction: float, damping: float, reference: float = 0.0) -> float:
     """The force [N] (torque [N m]) on one axis of a robot standing on an estimate, whose
     ``inertia`` is a mass [kg] (a moment of inertia [kg m^2]) and ``friction`` its viscous
     coefficient: a ``velocity`` beyond ``sigmas`` standard deviations ``sigma`` is stopped
-    within the tick ``dt``; one within them decays with the time constant ``damping`` [s],
-    friction included (none is added where friction alone is faster).
+    within the tick ``dt``; one within them decays toward ``reference`` with the time
+    constant ``damping`` [s], friction included (none is added where friction alone is
+    faster).
     """
     if not _within_noise(velocity, sigma, sigmas):
         return -inertia * velocity / dt + friction * velocity
-    return -velocity * max(0.0, inertia / damping - friction)
+    return (reference - velocity) * max(0.0, inertia / damping - friction)
 
 
 def _moved(state: RobotState, seconds: float) -> RobotState:
@@ -171,6 +178,7 @@ class AgentCore:
         self._held_error = (0.0, 0.0)   # with an estimate: the law's error averaged standing
         self._held_noise = 0.0          # and the most noise seen in it since standing
         self._held_pose: tuple[float, float, float] | None = None   # the pose standing at
+        self._estimated_pose: tuple[float, float, float] | None = None   # and its estimate
         self._stood_sigmas: tuple[float, float] | None = None   # position, heading at the stop
         # The densities: the parameters' one, and those received (add() them to it); the
         # update in force at a step and its time (set by step_together before the cell).
@@ -278,6 +286,7 @@ class AgentCore:
             heading_sigma = max(heading_sigma, self._stood_sigmas[1])
         self.spread = Spread(position_sigma, est.speed_sigma, est.yaw_rate_sigma)
         held = self._held_pose
+        self._estimated_pose = (x, y, theta)
         if not self._holding:
             self._held_pose = None
         elif held is None or \
@@ -577,7 +586,8 @@ class AgentCore:
         """The torques of a robot standing still on an estimate: on each axis (v, w), what
         stops it within the tick by the estimate when its estimated velocity is beyond what
         its noise explains (``hold_sigmas`` standard deviations; never unless ``stop``), else
-        a slow damping of it (time constant HOLD_DAMPING; none unless ``damp``).
+        a slow damping of it (time constant HOLD_DAMPING; none unless ``damp``) toward the
+        velocity that takes it back to the pose it keeps (:meth:`_back_to_held_pose`).
         Stopping within the tick an axis that does not measurably move would feed the noise
         of the estimate to the wheels (and move a robot that stands); no torque at all would
         let a drift within the noise go on for ever (the plant need not have friction).
@@ -588,16 +598,28 @@ class AgentCore:
         damping = HOLD_DAMPING if damp else math.inf
         self._previous = (0.0, 0.0, theta_d)
         sigmas = cfg.hold_sigmas if stop else math.inf
+        v_ref, w_ref = self._back_to_held_pose() if damp else (0.0, 0.0)
         force = _standing_force(own.v, spread.speed, sigmas, dt, model.mass,
-                                model.friction_v, damping)
+                                model.friction_v, damping, v_ref)
         torque = _standing_force(own.w, spread.yaw_rate, sigmas, dt, model.inertia,
-                                 model.friction_w, damping)
+                                 model.friction_w, damping, w_ref)
         tau_r, tau_l = (0.0, 0.0) if force == torque == 0.0 else model.torques(force, torque)
         if stop:
             tau_r, tau_l = self._within_speed_limit(own, tau_r, tau_l, dt)
         tau_r, tau_l = clamp(tau_r, cfg.torque_max), clamp(tau_l, cfg.torque_max)
         self._sent(own.stamp, tau_r, tau_l)
         return tau_r, tau_l
+
+    def _back_to_held_pose(self) -> tuple[float, float]:
+        """The velocities (v [m/s], w [rad/s]) that take a standing robot's estimate back to
+        the pose it keeps, with the time constant HOLD_POSE_SPRING: its offset along the
+        heading and in heading (a unicycle has no other way back). (0, 0) before it keeps one.
+        """
+        held, est = self._held_pose, self._estimated_pose
+        if held is None or est is None:
+            return 0.0, 0.0
+        along = (est[0] - held[0]) * math.cos(est[2]) + (est[1] - held[1]) * math.sin(est[2])
+        return -along / HOLD_POSE_SPRING, -wrap_angle(est[2] - held[2]) / HOLD_POSE_SPRING
 
     def _within_speed_limit(self, own: RobotState, tau_r: float, tau_l: float, dt: float
                             ) -> tuple[float, float]:
