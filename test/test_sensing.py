@@ -293,6 +293,20 @@ def test_a_standing_robot_keeps_the_pose_it_stopped_at(monkeypatch):
     assert sum(damped) >= 14 and sum(n > 1 for n in damped) >= 5
 
 
+def test_the_way_back_to_a_kept_pose_never_leads_into_a_neighbour():
+    # UWB-grade noise, s3_gaussian_barrier seed 13: robots 6 and 18 are placed 4 mm apart
+    # (1.016 x 2r), both heading the same way, one behind the other, and stand there. Each
+    # is steered back to the pose it keeps, and where its estimate is wrong its body moves
+    # by the error: with the way back unfiltered they came 11.5 mm into each other by 12 s.
+    # Through the barrier's filter, neither is steered toward the other.
+    uwb = [item.replace('position_noise=0.01', 'position_noise=0.03') for item in TARGET]
+    sc = load_scenario(SCENARIOS / 's3_gaussian_barrier.yaml', uwb + ['duration=12'], seed=13)
+    res = simulate(sc, metrics_every=1)
+    pair = np.hypot(*(res.states[:, 6, :2] - res.states[:, 18, :2]).T)
+    assert pair[0] < 1.02 * 2 * sc.radius                 # the pair this test is about
+    assert res.collisions == 0 and pair.min() > 2 * sc.radius
+
+
 def test_a_standing_robot_is_no_more_certain_of_its_pose_than_when_it_stopped():
     # Alone near its centroid on noisy measurements, it stands from its first ticks on. Its
     # filter grows ever more certain (about 1 / sqrt(t)); with avoidance, the spread its

@@ -390,7 +390,18 @@ class AgentCore:
         v_d, repulsing = self.avoidance.filter(position, own.theta, command.v, others,
                                                steering, spread=spread, w_desired=command.w)
         command = replace(command, v=v_d)
-        tau_r, tau_l = self._actuate(own, command, dt)
+        back = (0.0, 0.0)
+        if self._holding and self.estimator is not None:
+            # The way back to the pose it keeps passes the safety filter too: a robot
+            # standing on a wrong estimate is never steered toward a neighbour it would not
+            # drive to (two robots placed 4 mm apart, each steered to its kept pose, came
+            # 11.5 mm into each other over 10 s with 3 cm noise).
+            v_back, w_back = self._back_to_held_pose()
+            if v_back != 0.0:
+                v_back = self.avoidance.filter(position, own.theta, v_back, others, steering,
+                                               spread=spread, w_desired=w_back)[0]
+            back = (v_back, w_back)
+        tau_r, tau_l = self._actuate(own, command, dt, back)
         return StepResult(
             tau_right=tau_r, tau_left=tau_l, cell=cell, moments=moments, target=target,
             position_error=math.hypot(own.x - target[0], own.y - target[1]), command=command,
@@ -536,8 +547,8 @@ class AgentCore:
         return holds(math.hypot(ex, ey), self._holding, cfg.goal_tolerance, noise,
                      cfg.hold_sigmas, settle)
 
-    def _actuate(self, own: RobotState, command: KinematicCommand, dt: float
-                 ) -> tuple[float, float]:
+    def _actuate(self, own: RobotState, command: KinematicCommand, dt: float,
+                 back: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
         """The command stage: the wheel torques (right, left) [N m] that track the desired
         velocities over the coming tick (computed torque (42) on the reference ramp), or, with
         the velocity interface, zero torques (the robot's own loop tracks ``command``).
@@ -550,7 +561,7 @@ class AgentCore:
             self._sent(own.stamp, v_d, w_d)
             return 0.0, 0.0
         if self._holding and self.estimator is not None:
-            return self._stand(own, command.theta_d, dt)
+            return self._stand(own, command.theta_d, dt, back=back)
         # The ramp spans the coming tick, as long as the measured last one (a backward
         # difference spans the last one).
         ramp = cfg.velocity_reference == 'ramp'
@@ -581,13 +592,15 @@ class AgentCore:
         self._sent(own.stamp, tau_r, tau_l)
         return tau_r, tau_l
 
-    def _stand(self, own: RobotState, theta_d: float, dt: float,
-               damp: bool = True, stop: bool = True) -> tuple[float, float]:
+    def _stand(self, own: RobotState, theta_d: float, dt: float, damp: bool = True,
+               stop: bool = True, back: tuple[float, float] = (0.0, 0.0)
+               ) -> tuple[float, float]:
         """The torques of a robot standing still on an estimate: on each axis (v, w), what
         stops it within the tick by the estimate when its estimated velocity is beyond what
         its noise explains (``hold_sigmas`` standard deviations; never unless ``stop``), else
-        a slow damping of it (time constant HOLD_DAMPING; none unless ``damp``) toward the
-        velocity that takes it back to the pose it keeps (:meth:`_back_to_held_pose`).
+        a slow damping of it (time constant HOLD_DAMPING; none unless ``damp``) toward
+        ``back``, the velocities (v, w) that take it back to the pose it keeps
+        (:meth:`_back_to_held_pose`, through the safety filter).
         Stopping within the tick an axis that does not measurably move would feed the noise
         of the estimate to the wheels (and move a robot that stands); no torque at all would
         let a drift within the noise go on for ever (the plant need not have friction).
@@ -598,7 +611,7 @@ class AgentCore:
         damping = HOLD_DAMPING if damp else math.inf
         self._previous = (0.0, 0.0, theta_d)
         sigmas = cfg.hold_sigmas if stop else math.inf
-        v_ref, w_ref = self._back_to_held_pose() if damp else (0.0, 0.0)
+        v_ref, w_ref = back
         force = _standing_force(own.v, spread.speed, sigmas, dt, model.mass,
                                 model.friction_v, damping, v_ref)
         torque = _standing_force(own.w, spread.yaw_rate, sigmas, dt, model.inertia,
