@@ -293,6 +293,16 @@ def test_a_standing_robot_keeps_the_pose_it_stopped_at(monkeypatch):
     assert sum(damped) >= 14 and sum(n > 1 for n in damped) >= 5
 
 
+def test_a_standing_team_does_not_walk_late_in_the_potential_mode():
+    # s3_gaussian seed 36, the target noise: robot 13 stands in a balance of the potential
+    # 15 cm from its centroid. With damping alone, the standing robots' kept poses jumped 48
+    # times after 3 s; at 14.25 s robot 9's moved 4.9 mm at the edge of the potential's
+    # band, robot 13's error went from 5 to 170 mm, and it walked 12 cm in the last 5 s.
+    sc, res, motion = run('s3_gaussian', TARGET, seed=36)
+    assert res.collisions == 0 and res.boundary_exits == 0
+    assert motion.path_last_5s_m.max() <= 0.02 and motion.mean_abs_w.mean() <= 0.1
+
+
 def test_the_way_back_to_a_kept_pose_never_leads_into_a_neighbour():
     # UWB-grade noise, s3_gaussian_barrier seed 13: robots 6 and 18 are placed 4 mm apart
     # (1.016 x 2r), both heading the same way, one behind the other, and stand there. Each
