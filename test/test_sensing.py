@@ -25,11 +25,36 @@ SCENARIOS = ROOT / 'config' / 'scenarios'
 TARGET = ['sensing.position_noise=0.01', 'sensing.heading_noise=0.02',
           'sensing.velocity_noise=0.01', 'sensing.yaw_rate_noise=0.05', 'sensing.latency=0.05',
           'sensing.dropout=0.05']
+#: The standard deviations of the target noise on (x, y, theta, v, w).
+TARGET_SIGMAS = [0.01, 0.01, 0.02, 0.01, 0.05]
 #: An agent's model of sensors with the target noise (its estimator's parameters).
 NOISY_AGENT = {'radius': 0.08, 'position_noise': 0.01, 'heading_noise': 0.02,
                'velocity_noise': 0.01, 'yaw_rate_noise': 0.05}
 TRUSTING = [f'controller.{k}=0' for k in ('position_noise', 'heading_noise', 'velocity_noise',
                                           'yaw_rate_noise')]
+
+
+def alone_on_plant(config, state, ticks, rng=None):
+    """A robot alone (no neighbours) on a plant without friction that starts at ``state``
+    (x, y, theta, v, w): its core steps on measurements of the plant, exact or, with ``rng``,
+    with the noise of TARGET_SIGMAS. Yields each tick, once the plant has stepped, (the tick,
+    the core, its own state, the step's result, the plant's position before the tick, the
+    plant).
+    """
+    core = AgentCore(config)
+    plant = Plant([config.model], np.array([state]))
+    for k in range(ticks):
+        now = k * config.period
+        x, y, th, v, w = plant.state[0]
+        if rng is not None:
+            n = rng.standard_normal(5) * TARGET_SIGMAS
+            x, y, th, v, w = x + n[0], y + n[1], th + n[2], v + n[3], w + n[4]
+        core.observe(Measurement(now, (x, y, th), (v, w)))
+        own = core.own_state(now)
+        res = core.step(own, [], now)
+        before = plant.state[0, :2].copy()
+        plant.step(np.array([[res.tau_right, res.tau_left]]), config.period)
+        yield k, core, own, res, before, plant
 
 
 def states(n, rng):
@@ -236,17 +261,10 @@ def test_a_robot_standing_on_its_estimate_damps_a_drift_within_its_noise(monkeyp
     def drift(damping):
         monkeypatch.setattr('coverage_agents.core.agent_core.HOLD_DAMPING', damping)
         config = agent_config({**NOISY_AGENT, 'goal_tolerance': 0.01})
-        core = AgentCore(config)
-        plant = Plant([config.model], np.array([[1.0, 1.0, 0.3, 0.0004, 0.0]]))
         path, held = 0.0, True
-        for k in range(400):
-            now = k * config.period
-            x, y, th, v, w = plant.state[0]
-            core.observe(Measurement(now, (x, y, th), (v, w)))
-            res = core.step(core.own_state(now), [], now)
+        for k, _, _, res, before, plant in alone_on_plant(config, (1.0, 1.0, 0.3, 0.0004, 0.0),
+                                                          400):
             held = held and res.command.v == res.command.w == 0.0
-            before = plant.state[0, :2].copy()
-            plant.step(np.array([[res.tau_right, res.tau_left]]), config.period)
             if k >= 200:
                 path += math.hypot(*(plant.state[0, :2] - before))
         return held, path, abs(plant.state[0, 3])
@@ -267,22 +285,12 @@ def test_a_standing_robot_keeps_the_pose_it_stopped_at(monkeypatch):
         monkeypatch.setattr('coverage_agents.core.agent_core.HOLD_POSE_SPRING', spring)
         config = agent_config({**NOISY_AGENT, 'goal_tolerance': 0.005,
                                'avoidance': 'potential'})
-        core = AgentCore(config)
-        rng = np.random.default_rng(seed)
-        plant = Plant([config.model], np.array([[1.0, 1.0, 0.3, 0.0, 0.0]]))
         poses, standing = set(), 0
-        for k in range(600):
-            now = k * config.period
-            x, y, th, v, w = plant.state[0]
-            n = rng.standard_normal(5) * [0.01, 0.01, 0.02, 0.01, 0.05]
-            core.observe(Measurement(now, (x + n[0], y + n[1], th + n[2]),
-                                     (v + n[3], w + n[4])))
-            own = core.own_state(now)
-            res = core.step(own, [], now)
+        for k, core, own, _, _, _ in alone_on_plant(config, (1.0, 1.0, 0.3, 0.0, 0.0), 600,
+                                                    np.random.default_rng(seed)):
             if k >= 100:
                 standing += core._holding
                 poses.add((own.x, own.y, own.theta))
-            plant.step(np.array([[res.tau_right, res.tau_left]]), config.period)
         assert standing == 500, seed
         return len(poses)
 
@@ -330,7 +338,7 @@ def test_a_standing_robot_is_no_more_certain_of_its_pose_than_when_it_stopped():
         spreads, sigmas = [], []
         for k in range(400):
             now = k * config.period
-            noise = rng.standard_normal(5) * [0.01, 0.01, 0.02, 0.01, 0.05]
+            noise = rng.standard_normal(5) * TARGET_SIGMAS
             core.observe(Measurement(now, (1.0 + noise[0], 1.0 + noise[1], 0.3 + noise[2]),
                                      (noise[3], noise[4])))
             own = core.own_state(now)
