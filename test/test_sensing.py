@@ -34,14 +34,15 @@ TRUSTING = [f'controller.{k}=0' for k in ('position_noise', 'heading_noise', 've
                                           'yaw_rate_noise')]
 
 
-def alone_on_plant(config, state, ticks, rng=None):
+def alone_on_plant(config, state, ticks, rng=None, driven=False):
     """A robot alone (no neighbours) on a plant without friction that starts at ``state``
     (x, y, theta, v, w): its core steps on measurements of the plant, exact or, with ``rng``,
-    with the noise of TARGET_SIGMAS. Yields each tick, once the plant has stepped, (the tick,
-    the core, its own state, the step's result, the plant's position before the tick, the
-    plant).
+    with the noise of TARGET_SIGMAS; ``driven``: as a robot that has driven before (not known
+    to stand where it started). Yields each tick, once the plant has stepped, (the tick, the
+    core, its own state, the step's result, the plant's position before the tick, the plant).
     """
     core = AgentCore(config)
+    core._driven = driven
     plant = Plant([config.model], np.array([state]))
     for k in range(ticks):
         now = k * config.period
@@ -254,16 +255,16 @@ def test_s1_still_converges_and_stands_still_under_noise():
 
 
 def test_a_robot_standing_on_its_estimate_damps_a_drift_within_its_noise(monkeypatch):
-    # Alone at its centroid, drifting at 0.4 mm/s on a plant without friction. Its sensors
-    # happen to be exact, but its model of them says 1 cm: the drift is within three
-    # standard deviations of its estimated speed (0.15 mm/s after 20 s), so it does not
-    # brake within a tick.
+    # Alone at its centroid, drifting at 0.4 mm/s on a plant without friction (as a stop
+    # leaves it: it has driven). Its sensors happen to be exact, but its model of them says
+    # 1 cm: the drift is within three standard deviations of its estimated speed (0.15 mm/s
+    # after 20 s), so it does not brake within a tick.
     def drift(damping):
         monkeypatch.setattr('coverage_agents.core.agent_core.HOLD_DAMPING', damping)
         config = agent_config({**NOISY_AGENT, 'goal_tolerance': 0.01})
         path, held = 0.0, True
         for k, _, _, res, before, plant in alone_on_plant(config, (1.0, 1.0, 0.3, 0.0004, 0.0),
-                                                          400):
+                                                          400, driven=True):
             held = held and res.command.v == res.command.w == 0.0
             if k >= 200:
                 path += math.hypot(*(plant.state[0, :2] - before))
@@ -276,29 +277,30 @@ def test_a_robot_standing_on_its_estimate_damps_a_drift_within_its_noise(monkeyp
 
 
 def test_a_standing_robot_keeps_the_pose_it_stopped_at(monkeypatch):
-    # Alone at its centroid on noisy measurements, on a plant without friction, for 25 s.
-    # The pose it keeps (and sends its team) changes when its estimate leaves 2 standing
-    # deviations of it; every change moves its team mates' goals. Steering back to the kept
-    # pose (HOLD_POSE_SPRING) keeps its estimate within them; damping its velocity alone
-    # lets the estimate wander off (in a team of 20, three times the changes).
+    # Alone at its centroid on noisy measurements, on a plant without friction, for 25 s, as
+    # a robot that has driven there (one known to stand where it started sends no torque at
+    # all, below). The pose it keeps (and sends its team) changes when its estimate leaves 2
+    # standing deviations of it; every change moves its team mates' goals. Steering back to
+    # the kept pose (HOLD_POSE_SPRING) keeps its estimate within them; damping its velocity
+    # alone lets the estimate wander off (in a team of 20, twice the changes).
     def kept_poses(spring, seed):
         monkeypatch.setattr('coverage_agents.core.agent_core.HOLD_POSE_SPRING', spring)
         config = agent_config({**NOISY_AGENT, 'goal_tolerance': 0.005,
                                'avoidance': 'potential'})
         poses, standing = set(), 0
         for k, core, own, _, _, _ in alone_on_plant(config, (1.0, 1.0, 0.3, 0.0, 0.0), 600,
-                                                    np.random.default_rng(seed)):
+                                                    np.random.default_rng(seed), driven=True):
             if k >= 100:
                 standing += core._holding
                 poses.add((own.x, own.y, own.theta))
         assert standing == 500, seed
         return len(poses)
 
-    seeds = range(1, 9)
+    seeds = range(1, 17)
     steered = [kept_poses(2.0, seed) for seed in seeds]
     damped = [kept_poses(math.inf, seed) for seed in seeds]
-    assert max(steered) <= 2 and sum(steered) <= 9          # 7 of 8 keep a single pose
-    assert sum(damped) >= 14 and sum(n > 1 for n in damped) >= 5
+    assert max(steered) <= 2 and sum(n > 1 for n in steered) <= 2   # 14 of 16 keep one
+    assert sum(n > 1 for n in damped) >= 10                          # 11 of 16 change it
 
 
 def test_a_standing_team_does_not_walk_late_in_the_potential_mode():
@@ -311,16 +313,26 @@ def test_a_standing_team_does_not_walk_late_in_the_potential_mode():
     assert motion.path_last_5s_m.max() <= 0.02 and motion.mean_abs_w.mean() <= 0.1
 
 
-def test_the_way_back_to_a_kept_pose_never_leads_into_a_neighbour():
-    # UWB-grade noise, s3_gaussian_barrier seed 13: robots 6 and 18 are placed 4 mm apart
-    # (1.016 x 2r), both heading the same way, one behind the other, and stand there. Each
-    # is steered back to the pose it keeps, and where its estimate is wrong its body moves
-    # by the error: with the way back unfiltered they came 11.5 mm into each other by 12 s.
-    # Through the barrier's filter, neither is steered toward the other.
+def uwb_pair(name, seed, i, j, duration=12.0):
+    """Scenario ``name``, ``seed``, with UWB-grade noise (3 cm) for ``duration`` [s] in the
+    reference engine: (the scenario, the result, the distance of robots ``i`` and ``j`` at
+    each tick [m]).
+    """
     uwb = [item.replace('position_noise=0.01', 'position_noise=0.03') for item in TARGET]
-    sc = load_scenario(SCENARIOS / 's3_gaussian_barrier.yaml', uwb + ['duration=12'], seed=13)
+    sc = load_scenario(SCENARIOS / f'{name}.yaml', uwb + [f'duration={duration}'], seed=seed)
     res = simulate(sc, metrics_every=1)
-    pair = np.hypot(*(res.states[:, 6, :2] - res.states[:, 18, :2]).T)
+    return sc, res, np.hypot(*(res.states[:, i, :2] - res.states[:, j, :2]).T)
+
+
+def test_the_way_back_to_a_kept_pose_never_leads_into_a_neighbour(monkeypatch):
+    # UWB-grade noise, s3_gaussian_barrier seed 13: robots 6 and 18 are placed 4 mm apart
+    # (1.016 x 2r), both heading the same way, one behind the other, and stand there; here as
+    # robots that have driven (one known to stand where it started sends no torque at all,
+    # below). Each is steered back to the pose it keeps, and where its estimate is wrong its
+    # body moves by the error: with the way back unfiltered they came 11.5 mm into each other
+    # by 12 s. Through the barrier's filter, neither is steered toward the other.
+    monkeypatch.setattr(AgentCore, '_at_rest', property(lambda self: False))
+    sc, res, pair = uwb_pair('s3_gaussian_barrier', 13, 6, 18)
     assert pair[0] < 1.02 * 2 * sc.radius                 # the pair this test is about
     assert res.collisions == 0 and pair.min() > 2 * sc.radius
 
@@ -360,12 +372,17 @@ def test_a_standing_robot_is_no_more_certain_of_its_pose_than_when_it_stopped():
 
 def test_a_robot_braking_on_a_young_estimate_does_not_brake_its_noise():
     # Real time, waiting for its team at start-up: its first measurement says 1 cm/s (noise of
-    # a robot at rest). Braking that would drive it at -1 cm/s; a runaway is still braked.
+    # a robot at rest), which its filter weighs against rest. A speed within 3 of its standard
+    # deviations is noise, not braked (braking it drove a robot at rest at -1 cm/s); a
+    # runaway still is.
     core = AgentCore(agent_config(NOISY_AGENT))
     core.observe(Measurement(0.0, (1.0, 1.0, 0.3), (0.01, 0.05)))
     own = core.own_state(0.0)
-    assert (own.v, own.w) == pytest.approx((0.01, 0.05), abs=1e-3)
+    assert abs(own.v) < 1e-3 and abs(own.w) < 0.01
     res = core.brake(own, 'waiting for the first states')
+    assert (res.tau_right, res.tau_left) == (0.0, 0.0)
+    noise = dataclasses.replace(own, v=2.5 * core.spread.speed, w=-2.5 * core.spread.yaw_rate)
+    res = core.brake(noise, 'waiting for the first states')
     assert (res.tau_right, res.tau_left) == (0.0, 0.0)
     runaway = core.brake(dataclasses.replace(own, v=0.5), 'runaway')
     assert runaway.tau_right < 0.0 and runaway.tau_left < 0.0
@@ -391,6 +408,68 @@ def test_a_robot_starting_on_a_young_estimate_sends_no_torque_whatever_it_says()
         if k < START_MEASUREMENTS - 1:
             assert (res.tau_right, res.tau_left) == (0.0, 0.0), k
     assert (res.tau_right, res.tau_left) != (0.0, 0.0)     # the 10th: the law drives it
+
+
+def test_a_filter_starts_at_rest_unless_its_first_measurement_shows_motion():
+    # A robot starts at rest. Its first odometry reads what the noise of a robot at rest
+    # makes of it (1 cm/s and 0.05 rad/s, one standard deviation each): weighed against rest,
+    # the filter starts within REST_SPEED and REST_YAW_RATE of it. Taken as it came (UWB-grade
+    # noise, s3_bimodal_barrier seed 24), a young estimate 7.5 mm/s off was tracked and drove
+    # a robot placed 0.2 mm from another into it. 5 cm/s and 0.3 rad/s are motion: as they come.
+    from coverage_agents.core.estimation import REST_SPEED, REST_YAW_RATE
+    drive = DriveModel(1.0, 0.5, 0.03, 0.11)
+    model = SensorModel(0.01, 0.02, 0.01, 0.05, 0.0, 0.0002, 0.002)
+    still = Estimator(model, drive, False)
+    still.observe(Measurement(0.0, (1.0, 1.0, 0.3), (0.01, 0.05)))
+    e = still.estimate(0.0)
+    assert abs(e.state[3]) < 0.02 * 0.01 and abs(e.state[4]) < 0.05 * 0.05
+    assert e.speed_sigma < REST_SPEED and e.yaw_rate_sigma < REST_YAW_RATE
+    moving = Estimator(model, drive, False)
+    moving.observe(Measurement(0.0, (1.0, 1.0, 0.3), (0.05, 0.3)))
+    e = moving.estimate(0.0)
+    assert e.state[3:] == (0.05, 0.3) and e.speed_sigma == pytest.approx(0.01)
+    pose = Estimator(dataclasses.replace(model, pose_only=True), drive, False)
+    pose.observe(Measurement(0.0, (1.0, 1.0, 0.3)))       # no velocities: at rest
+    e = pose.estimate(0.0)
+    assert e.state[3:] == (0.0, 0.0) and e.speed_sigma == pytest.approx(REST_SPEED)
+    # moved (beyond the gate): the filter restarts from the measurement, not at rest
+    assert still.observe(Measurement(0.05, (1.5, 1.0, 0.3), (0.004, 0.0)))
+    assert still.restarts == 1 and still.estimate(0.05).state[3] == 0.004
+
+
+def test_a_robot_that_has_only_ever_stood_sends_no_torque():
+    # At its centroid from the start, on noisy measurements: it stands from its first steps
+    # while its estimate wanders (millimetres, tenths of mm/s). It has sent nothing but zeros
+    # and its filter never restarted, so it stands where it started, at rest, and no torque
+    # keeps it there exactly. Damping and steering back on the estimate move a body by the
+    # estimate's error: two robots standing from the start 2.6 mm apart came 6.2 mm into
+    # each other (UWB-grade noise, s3_bimodal_barrier seed 35). Once it has driven, it damps.
+    def standing(driven):
+        config = agent_config({**NOISY_AGENT, 'goal_tolerance': 0.005,
+                               'avoidance': 'barrier'})
+        torques, stood = set(), 0
+        for k, core, _, res, _, plant in alone_on_plant(config, (1.0, 1.0, 0.3, 0.0, 0.0),
+                                                        400, np.random.default_rng(4),
+                                                        driven=driven):
+            if k >= 20:
+                stood += core._holding
+                torques.add((res.tau_right, res.tau_left))
+            state = plant.state[0].tolist()
+        return stood, torques, state
+
+    stood, torques, state = standing(False)
+    assert stood == 380 and torques == {(0.0, 0.0)} and state == [1.0, 1.0, 0.3, 0.0, 0.0]
+    stood, torques, state = standing(True)
+    assert stood == 380 and len(torques) > 300 and state[:2] != [1.0, 1.0]
+
+
+def test_two_robots_standing_from_the_start_mm_apart_stay_apart():
+    # UWB-grade noise, s3_bimodal_barrier seed 35: robots 6 and 18 are placed 2.6 mm apart,
+    # one behind the other with the same heading, and stand from the start. Damping their
+    # estimates and steering them back moved both bodies (at 1-2 mm/s) into each other.
+    sc, res, pair = uwb_pair('s3_bimodal_barrier', 35, 6, 18)
+    assert pair[0] < 1.011 * 2 * sc.radius                # the pair this test is about
+    assert res.collisions == 0 and pair.min() > 2 * sc.radius
 
 
 def test_a_standing_robots_damping_counts_the_plants_friction():

@@ -180,6 +180,7 @@ class AgentCore:
         self._held_pose: tuple[float, float, float] | None = None   # the pose standing at
         self._estimated_pose: tuple[float, float, float] | None = None   # and its estimate
         self._stood_sigmas: tuple[float, float] | None = None   # position, heading at the stop
+        self._driven = False   # a torque (a velocity) other than zero sent since the start
         # The densities: the parameters' one, and those received (add() them to it); the
         # update in force at a step and its time (set by step_together before the cell).
         self.densities = DensitySchedule(still(config.density, frame_id=config.frame_id))
@@ -561,7 +562,7 @@ class AgentCore:
             self._sent(own.stamp, v_d, w_d)
             return 0.0, 0.0
         if self._holding and self.estimator is not None:
-            return self._stand(own, command.theta_d, dt, back=back)
+            return self._stand(own, command.theta_d, dt, damp=not self._at_rest, back=back)
         # The ramp spans the coming tick, as long as the measured last one (a backward
         # difference spans the last one).
         ramp = cfg.velocity_reference == 'ramp'
@@ -671,8 +672,23 @@ class AgentCore:
         bounded = 0.5 * (low + high) if low > high else min(high, max(low, force))
         return model.torques(bounded, torque)
 
+    @property
+    def _at_rest(self) -> bool:
+        """With an estimate: whether the robot is known to stand where it started, at rest:
+        nothing but zero has been sent to it, and no measurement has restarted its filter (it
+        was not found moved). A robot starts at rest (a restarted agent's too: its driver
+        stopped it when the commands did) and on a plant at rest no torque keeps it at rest
+        exactly, whatever its estimate says; damping the velocity a young estimate reads
+        (2 of its standard deviations, 7.5 mm/s with 3 cm noise) drove a robot placed 0.2 mm
+        from another into it at 3.5 mm/s.
+        """
+        return not self._driven and self.estimator is not None and \
+            self.estimator.restarts == 0
+
     def _sent(self, stamp: float, first: float, second: float) -> None:
         """Tell the estimator the command sent at ``stamp`` (torques, or velocities)."""
+        if first != 0.0 or second != 0.0:
+            self._driven = True
         if self.estimator is not None:
             self.estimator.command(stamp, first, second)
 

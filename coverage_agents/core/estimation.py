@@ -43,6 +43,12 @@ GATE = 8.0
 #: first measurement) [m/s, rad/s].
 UNKNOWN_SPEED = 0.1
 UNKNOWN_YAW_RATE = 1.0
+#: What a robot's filter takes of its velocities before its first measurement: at rest, up to
+#: these standard deviations [m/s, rad/s], unless the first measurement's velocity is beyond
+#: REST_TEST standard deviations of rest (the robot was moving when its agent started).
+REST_SPEED = 1e-3
+REST_YAW_RATE = 1e-2
+REST_TEST = 3.0
 #: The smallest noise a pose input is weighed with [m, rad] (a perfect pose still needs a
 #: filter: it gives the velocities).
 POSE_FLOOR = (1e-4, 1e-3)
@@ -170,7 +176,7 @@ class Estimator:
         values = (*pose, *(twist if twist is not None else ()))
         self.taken += 1
         if self._s is None:
-            self._start(measurement.stamp, values)
+            self._start(measurement.stamp, values, rest=True)
             return True
         s, p = self._predict(self._s, self._p, self._t, measurement.stamp)
         if not self._update(s, p, values):
@@ -242,9 +248,11 @@ class Estimator:
 
     # -- the filter ---------------------------------------------------------------------------
     def _start(self, stamp: float, values: tuple[float, ...],
-               velocities: tuple[float, float] = (0.0, 0.0)) -> None:
+               velocities: tuple[float, float] = (0.0, 0.0), rest: bool = False) -> None:
         """(Re)start at a measurement: its values, its noise; velocities not measured are
-        ``velocities`` with the uncertainty of an unknown speed.
+        ``velocities`` with the uncertainty of an unknown speed. ``rest`` (the first
+        measurement): the robot is taken to start at rest (REST_SPEED, REST_YAW_RATE), and a
+        measured velocity is weighed against that, unless it shows the robot moving.
         """
         measured = len(values) == 5
         v, w = (values[3], values[4]) if measured else velocities
@@ -252,6 +260,17 @@ class Estimator:
         var = list(self._noise)
         if not measured:
             var[V], var[W] = UNKNOWN_SPEED ** 2, UNKNOWN_YAW_RATE ** 2
+        if rest:
+            # A robot starts at rest (a restarted agent's too: its driver stopped it when the
+            # commands did). A first velocity taken as it came (1 cm/s of noise) left a young
+            # estimate 7.5 mm/s off; tracking it drove a robot placed 0.2 mm from another
+            # into it at 4 mm/s.
+            for j, prior in ((V, REST_SPEED), (W, REST_YAW_RATE)):
+                p = prior * prior
+                if not measured:
+                    self._s[j], var[j] = 0.0, p
+                elif values[j] * values[j] <= REST_TEST * REST_TEST * (p + var[j]):
+                    self._s[j], var[j] = values[j] * p / (p + var[j]), p * var[j] / (p + var[j])
         self._p = [[var[i] if i == j else 0.0 for j in range(5)] for i in range(5)]
         self._t = stamp
         while len(self._inputs) > 1 and self._inputs[1][0] <= stamp:
