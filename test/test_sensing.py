@@ -300,7 +300,7 @@ def test_a_standing_robot_keeps_the_pose_it_stopped_at(monkeypatch):
     steered = [kept_poses(2.0, seed) for seed in seeds]
     damped = [kept_poses(math.inf, seed) for seed in seeds]
     assert max(steered) <= 2 and sum(n > 1 for n in steered) <= 2   # 14 of 16 keep one
-    assert sum(n > 1 for n in damped) >= 10                          # 11 of 16 change it
+    assert sum(n > 1 for n in damped) >= 10                          # 10 of 16 change it
 
 
 def test_a_standing_team_does_not_walk_late_in_the_potential_mode():
