@@ -392,11 +392,12 @@ class AgentCore:
                                                steering, spread=spread, w_desired=command.w)
         command = replace(command, v=v_d)
         back = (0.0, 0.0)
-        if self._holding and self.estimator is not None:
+        if self._holding and self.estimator is not None and not self._at_rest:
             # The way back to the pose it keeps passes the safety filter too: a robot
             # standing on a wrong estimate is never steered toward a neighbour it would not
             # drive to (two robots placed 4 mm apart, each steered to its kept pose, came
-            # 11.5 mm into each other over 10 s with 3 cm noise).
+            # 11.5 mm into each other over 10 s with 3 cm noise). A robot at rest gets no
+            # torque from it (_stand), so it has none.
             v_back, w_back = self._back_to_held_pose()
             if v_back != 0.0:
                 v_back = self.avoidance.filter(position, own.theta, v_back, others, steering,
