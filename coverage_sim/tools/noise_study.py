@@ -14,6 +14,11 @@ seeds each target holds:
 * the final MSE within ``--mse-ratio`` of the run without noise of the same seed;
 * for cases without avoidance (S1, S2): MSE < 1e-4 m^2 within CONVERGE_S.
 
+``--noise none`` runs with exact measurements, so that a ``--set`` alone is what differs;
+``--baseline shipped`` compares with the scenarios as shipped instead of with the same
+overrides without noise: ``--noise none --baseline shipped --set controller.barrier_margin=M``
+says what keeping robots M apart costs in coverage, with no noise at all.
+
 ``python -m coverage_sim.tools.noise_study --case s3_bimodal --seeds 50 --jobs 2``
 """
 
@@ -21,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from multiprocessing import Pool
 from pathlib import Path
@@ -37,6 +41,7 @@ SCENARIOS = ROOT / 'config' / 'scenarios'
 CASES = ('s3_gaussian', 's3_bimodal', 's3_gaussian_barrier', 's3_bimodal_barrier')
 #: Sensing presets: mocap-grade, the issue's target (lidar-grade, late, lossy), UWB-grade.
 NOISE = {
+    'none': {},
     'mocap': {'position_noise': 0.002, 'heading_noise': 0.005},
     'target': {'position_noise': 0.01, 'heading_noise': 0.02, 'velocity_noise': 0.01,
                'yaw_rate_noise': 0.05, 'latency': 0.05, 'dropout': 0.05},
@@ -87,15 +92,17 @@ def noise_free(overrides: list[str]) -> list[str]:
 
 
 def study(cases: list[str], seeds: int, noisy: list[str], jobs: int = 1,
-          cache: Path | None = None) -> list[dict[str, Any]]:
+          cache: Path | None = None, shipped: bool = False) -> list[dict[str, Any]]:
     """Every (case, seed) without and with the sensing model: the noisy run's figures with
-    the noise-free run's MSE beside them (``base_*``). ``cache``: a JSON file keeping the
-    noise-free runs (they do not depend on the sensing model).
+    the noise-free run's MSE beside them (``base_*``). The noise-free run takes the overrides
+    of ``noisy`` that do not concern sensing (:func:`noise_free`), or none (``shipped``: the
+    scenario as shipped). ``cache``: a JSON file keeping the noise-free runs (they do not
+    depend on the sensing model).
     """
     known: dict[str, Any] = {}
     if cache is not None and cache.is_file():
         known = json.loads(cache.read_text())
-    base = noise_free(noisy)
+    base = [] if shipped else noise_free(noisy)
 
     def key(case: str, seed: int) -> str:
         return '/'.join([case, str(seed), *base])
@@ -118,8 +125,14 @@ def study(cases: list[str], seeds: int, noisy: list[str], jobs: int = 1,
 
 
 def _settled(row: dict[str, Any]) -> bool:
-    return (row['mean_abs_w_last_half'] <= W_MAX and row['path_last_5s_max_m'] <= PATH_MAX
-            and row['v_sign_change_fraction_last_half'] <= SIGN_MAX)
+    """Whether a row meets all three motion targets."""
+    return bool(row['mean_abs_w_last_half'] <= W_MAX and row['path_last_5s_max_m'] <= PATH_MAX
+                and row['v_sign_change_fraction_last_half'] <= SIGN_MAX)
+
+
+def _mean(values: list[float]) -> str:
+    """The mean of ``values`` for the table, '-' when there are none (exact measurements)."""
+    return f'{np.mean(values):.3g}' if values else '-'
 
 
 def table(rows: list[dict[str, Any]], mse_ratio: float = 1.5) -> str:
@@ -150,8 +163,7 @@ def table(rows: list[dict[str, Any]], mse_ratio: float = 1.5) -> str:
             f'{worst("path_last_5s_max_m"):.3g} | {sum(1 for r in mine if _settled(r))}/{n} | '
             f'{worst("mse_ratio"):.3g}; '
             f'{sum(1 for r in mine if r["mse_ratio"] <= mse_ratio)}/{n} | {conv} | '
-            f'{np.mean(measured) if measured else math.nan:.3g} | '
-            f'{np.mean(estimated) if estimated else math.nan:.3g} |')
+            f'{_mean(measured)} | {_mean(estimated)} |')
     return '\n'.join(lines) + '\n'
 
 
@@ -162,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--case', action='append', help=f'scenario name (default {CASES})')
     parser.add_argument('--seeds', type=int, default=5, help='seeds 1..K (default 5)')
     parser.add_argument('--noise', choices=sorted(NOISE), default='target',
-                        help='sensing preset (default target); --set overrides its keys')
+                        help='sensing preset (default target; none: exact measurements, to see '
+                             'what a --set alone changes); --set overrides its keys')
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='override a field of the noisy runs, e.g. sensing.dropout=0.1')
     parser.add_argument('--controller', choices=['coping', 'trusting'], default='coping',
@@ -170,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
                              '(measurements taken as they come)')
     parser.add_argument('--mse-ratio', type=float, default=1.5,
                         help='target of MSE / noise-free MSE (default 1.5)')
+    parser.add_argument('--baseline', choices=['same', 'shipped'], default='same',
+                        help='the noise-free run: same (the --set overrides that do not '
+                             'concern sensing; default) or shipped (the scenario as shipped)')
     parser.add_argument('--jobs', type=int, default=1, help='processes (at most 2 here)')
     parser.add_argument('--out', help='directory for rows.json, table.md and the cache of '
                                       'the noise-free runs')
@@ -187,9 +203,12 @@ def main(argv: list[str] | None = None) -> int:
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     rows = study(cases, args.seeds, noisy, args.jobs,
-                 cache=out / 'noise_free.json' if out is not None else None)
+                 cache=out / 'noise_free.json' if out is not None else None,
+                 shipped=args.baseline == 'shipped')
     text = table(rows, args.mse_ratio)
-    print(f'{args.controller} controller, {" ".join(noisy)}, seeds 1..{args.seeds}\n\n{text}')
+    versus = ' (against the scenarios as shipped)' if args.baseline == 'shipped' else ''
+    print(f'{args.controller} controller, {" ".join(noisy) or "exact measurements"}, '
+          f'seeds 1..{args.seeds}{versus}\n\n{text}')
     if out is not None:
         (out / 'rows.json').write_text(json.dumps(rows, indent=1) + '\n')
         (out / 'table.md').write_text(text)
