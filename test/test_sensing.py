@@ -9,8 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from coverage_agents.core.agent_core import AgentCore
+from coverage_agents.core.agent_core import AgentCore, Spread, averaged_ticks
+from coverage_agents.core.avoidance import Steering
 from coverage_agents.core.config import agent_config
+from coverage_agents.core.control import KinematicCommand
 from coverage_agents.core.dynamics import DriveModel
 from coverage_agents.core.estimation import Estimator, Measurement, SensorModel, step_time
 from coverage_agents.core.state import RobotState
@@ -335,6 +337,31 @@ def test_the_way_back_to_a_kept_pose_never_leads_into_a_neighbour(monkeypatch):
     sc, res, pair = uwb_pair('s3_gaussian_barrier', 13, 6, 18)
     assert pair[0] < 1.02 * 2 * sc.radius                 # the pair this test is about
     assert res.collisions == 0 and pair.min() > 2 * sc.radius
+
+
+def test_a_standing_robot_resumes_within_a_second_of_an_error_beyond_its_band():
+    # A robot standing judges the mean of its last second of errors: noise that averages out
+    # keeps it standing, however large each error; an error that lasts counts in full
+    # within that second, even just beyond the band (an exponential average with a time
+    # constant of a second took some 77 ticks to cross at 2 % beyond).
+    config = agent_config({**NOISY_AGENT, 'goal_tolerance': 0.005})
+    core = AgentCore(config)
+    core.spread = Spread(position=0.002)
+    steering = Steering(goal=(0.0, 0.0))
+    band = 2.0 * 0.005 + config.hold_sigmas * math.sqrt(2.0) * 0.002
+
+    def tick(rho, theta_d=0.0):
+        core._holding = core._holds(KinematicCommand(v=0.0, w=0.0, rho=rho, e_theta=0.0,
+                                                     theta_d=theta_d), steering)
+        return core._holding
+
+    ticks = averaged_ticks(config)
+    assert ticks == 20
+    for _ in range(3):
+        assert tick(0.004)                              # within the tolerance: it stands
+        assert all(tick(band + 0.005, math.pi * (k % 2)) for k in range(3 * ticks))
+        resumed = next(k for k in range(200) if not tick(1.02 * band)) + 1
+        assert resumed == ticks                         # and stands again at its goal
 
 
 def test_a_standing_robot_is_no_more_certain_of_its_pose_than_when_it_stopped():

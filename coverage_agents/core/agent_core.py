@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -62,8 +63,11 @@ FEEDFORWARD_MIN_ERROR = 0.01
 #: did not follow it (its driver stopped it, a late command was held for two ticks, a
 #: wheel slipped). On a matched plant the two agree to round-off, so lockstep is unchanged.
 TRACKING_LOST = (0.05, 0.5)
-#: [s] With an estimate, a robot standing still judges its error by its average over about
-#: this long: the noise of one estimate averages out, an error that lasts does not.
+#: [s] With an estimate, a robot standing still judges its error by its mean over the last
+#: this long (its ticks while standing, at most this many periods' worth): the noise of one
+#: estimate averages out, an error that lasts does not, and a new one counts in full within
+#: this time (an exponential average crept toward an error just beyond the resumption band
+#: for seconds).
 HOLD_AVERAGING = 1.0
 #: With an estimate, a robot standing still keeps the pose it stopped at while its estimate
 #: stays within this many standard deviations of it.
@@ -151,6 +155,13 @@ def _standing_force(velocity: float, sigma: float, sigmas: float, dt: float, ine
     return (reference - velocity) * max(0.0, inertia / damping - friction)
 
 
+def averaged_ticks(config: AgentConfig) -> int:
+    """How many of its latest errors a robot standing averages: HOLD_AVERAGING of periods,
+    at least one.
+    """
+    return max(1, round(HOLD_AVERAGING / config.period))
+
+
 def _moved(state: RobotState, seconds: float) -> RobotState:
     """``state`` moved on from where it is for ``seconds`` along its arc (its v and w)."""
     if state.v == 0.0 and state.w == 0.0:
@@ -175,7 +186,8 @@ class AgentCore:
         self.spread = CERTAIN   # of the state of the coming step (own_state)
         self._previous: tuple[float, float, float] | None = None  # v_d, w_d, theta_d
         self._holding = False   # standing within the goal tolerance
-        self._held_error = (0.0, 0.0)   # with an estimate: the law's error averaged standing
+        # with an estimate: the law's error vectors of the last HOLD_AVERAGING standing
+        self._held_errors: deque[tuple[float, float]] = deque(maxlen=averaged_ticks(config))
         self._held_noise = 0.0          # and the most noise seen in it since standing
         self._held_pose: tuple[float, float, float] | None = None   # the pose standing at
         self._estimated_pose: tuple[float, float, float] | None = None   # and its estimate
@@ -527,9 +539,9 @@ class AgentCore:
         """Whether the robot stands still this step (:func:`holds`). With an estimate, the
         error the noise makes of rho is sqrt(2) times the spread of a position (its own and
         its goal's), times how much the goal moves with the positions
-        (:attr:`Steering.noise_gain`); a robot standing judges by the error averaged over
-        HOLD_AVERAGING (the law's error vector, not its length: noise does not add up) against
-        the most noise seen since it stands.
+        (:attr:`Steering.noise_gain`); a robot standing judges by the mean of its errors over
+        the last HOLD_AVERAGING (the law's error vectors, not their lengths: noise does not add
+        up) against the most noise seen since it stands.
         """
         cfg = self.config
         if self.estimator is None:
@@ -537,14 +549,17 @@ class AgentCore:
         spread = math.sqrt(2.0) * self.spread.position
         noise, settle = spread * steering.noise_gain, spread * steering.term_gain
         ex, ey = -command.rho * math.cos(command.theta_d), -command.rho * math.sin(command.theta_d)
+        errors = self._held_errors
         if self._holding:
-            share = min(1.0, cfg.period / HOLD_AVERAGING)
-            ax, ay = self._held_error
-            ex, ey = ax + share * (ex - ax), ay + share * (ey - ay)
+            errors.append((ex, ey))
+            ex = math.fsum(e[0] for e in errors) / len(errors)
+            ey = math.fsum(e[1] for e in errors) / len(errors)
             # a neighbour leaving the band of the potential for a tick leaves its noise in
             # the average: the noise of the average is the most seen while standing
             noise = max(noise, self._held_noise)
-        self._held_error = (ex, ey)
+        else:
+            errors.clear()
+            errors.append((ex, ey))
         self._held_noise = noise
         return holds(math.hypot(ex, ey), self._holding, cfg.goal_tolerance, noise,
                      cfg.hold_sigmas, settle)
