@@ -9,7 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from coverage_agents.core.agent_core import AgentCore, Spread, averaged_ticks
+from coverage_agents.core.agent_core import (
+    SPEED_RANGE_TOLERANCE,
+    SPEED_SIGMAS,
+    AgentCore,
+    Spread,
+    averaged_ticks,
+)
 from coverage_agents.core.avoidance import Steering
 from coverage_agents.core.config import agent_config
 from coverage_agents.core.control import KinematicCommand
@@ -543,10 +549,27 @@ def test_a_start_after_a_stop_the_driver_never_applied_stays_within_the_speed_li
     applied = Plant([model], np.array([[1.0, 1.0, 0.0, 0.0, 0.0]]))
     applied.step(np.array([limited]), dt)
     assert 0.0 <= applied.state[0, 3] <= 0.2 + 1e-3
-    # Once a measurement taken after the stop has come, every command is confirmed.
+    # Once a measurement taken after the stop has come, every command is confirmed, and
+    # only what the estimate does not know of the speed bounds a command: for every speed
+    # within SPEED_SIGMAS of the estimate the robot ends the tick within v_max and the
+    # tolerance, and a command that does so already passes unchanged.
     core.observe(Measurement(2 * dt, (1.0 + 0.4 * dt, 1.0, 0.0), (0.2, 0.0)))
     assert core.estimator.speed_range(3 * dt) is None
-    assert core._within_speed_limit(core.own_state(3 * dt), *start, dt) == start
+    own = core.own_state(3 * dt)
+    top = (1.0 + SPEED_RANGE_TOLERANCE) * 0.2
+    fastest = own.v + SPEED_SIGMAS * core.spread.speed
+    assert fastest < top
+
+    def end(torques, v):
+        force = model.wrench(*torques)[0]
+        return v + (force - model.friction_v * v) * dt / model.mass
+
+    bounded = core._within_speed_limit(own, *start, dt)
+    assert end(start, fastest) > top and end(bounded, fastest) == pytest.approx(top)
+    within = model.torques(0.5 * (model.mass * (top - fastest) / dt
+                                  + model.friction_v * fastest), 0.0)
+    assert end(within, fastest) < top
+    assert core._within_speed_limit(own, *within, dt) == within
 
 
 def test_the_speed_range_spans_every_outcome_of_the_unconfirmed_commands():
@@ -565,6 +588,20 @@ def test_the_speed_range_spans_every_outcome_of_the_unconfirmed_commands():
     limited = core._within_speed_limit(core.own_state(3 * dt),
                                        *model.torques(model.mass * 0.2 / dt, 0.0), dt)
     assert model.wrench(*limited)[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_robot_that_measures_only_its_pose_stays_within_its_speed_limit():
+    # Poses without velocities (a motion-capture system's), the target noise at 20 Hz and the
+    # estimator of real time (acceleration error 1), s3_bimodal: a reversal commanded at 5 N
+    # left a robot's speed known only to 0.27 m/s, and the torques computed on its estimate
+    # drove it to 0.39 m/s, twice v_max; bounded over what the estimate does not know of the
+    # speed (2 standard deviations), at most 0.21.
+    sc = load_scenario(SCENARIOS / 's3_bimodal.yaml',
+                       TARGET + ['sensing.pose_output=pose',
+                                 'controller.model_acceleration_error=1'], seed=1)
+    res = simulate(sc, ticks=200)
+    assert res.collisions == 0
+    assert np.abs(res.states[:, :, 3]).max() <= 1.05 * sc.agent(0).v_max
 
 
 def test_a_lossy_torque_driver_leaves_every_robot_within_its_speed_limit(monkeypatch):

@@ -139,6 +139,10 @@ def _within_noise(velocity: float, sigma: float, sigmas: float) -> bool:
 #: outcomes of its unconfirmed commands) is left to the law
 #: (:meth:`AgentCore._within_speed_limit`).
 SPEED_RANGE_TOLERANCE = 0.05
+#: With an estimate, a robot's forward speed is bounded within its speed limit (and the share
+#: above) this many standard deviations of its estimated speed away
+#: (:meth:`AgentCore._within_speed_limit`).
+SPEED_SIGMAS = 2.0
 
 
 def _standing_force(velocity: float, sigma: float, sigmas: float, dt: float, inertia: float,
@@ -655,37 +659,59 @@ class AgentCore:
                             ) -> tuple[float, float]:
         """The torques (right, left) [N m], their forward force limited so that the robot ends
         the tick within its speed limit whichever of the commands no measurement has
-        confirmed yet were applied (:meth:`Estimator.speed_range`; the yaw torque is kept).
+        confirmed yet were applied (:meth:`Estimator.speed_range`), and within it and
+        SPEED_RANGE_TOLERANCE more for every speed within SPEED_SIGMAS standard deviations
+        of the estimate (the yaw torque is kept). Without an estimate, nothing changes.
 
         With late measurements the estimate takes the last commands as applied. A real-time
         driver applies none that came late (or was lost), and the robot's speed is then
         another: s3_bimodal_barrier in real time with the target noise, a robot's stop came
         late, its estimate took it as done, and the start that followed took the robot from
-        0.2 to 0.4 m/s, twice its limit. Without latency, or with every command confirmed,
-        nothing changes.
+        0.2 to 0.4 m/s, twice its limit.
         """
         cfg = self.config
         if self.estimator is None or not dt > 0.0:
             return tau_r, tau_l
-        speeds = self.estimator.speed_range(own.stamp)
-        if speeds is None or not (math.isfinite(speeds[0]) and math.isfinite(speeds[1])):
-            return tau_r, tau_l
         model = cfg.model
         limit = cfg.speed_limit
-        if speeds[1] - speeds[0] <= SPEED_RANGE_TOLERANCE * limit:
-            # what the commands left unconfirmed changes less than tracking on a noisy
-            # estimate does: the law's own command stands (a robot cruising at v_max whose
-            # estimate reads a hair above it is not braked for it)
+        speeds = self.estimator.speed_range(own.stamp)
+        if speeds is not None and not (math.isfinite(speeds[0]) and math.isfinite(speeds[1])):
+            return tau_r, tau_l
+        sure = (own.v, own.v) if speeds is None else speeds
+        sigma = SPEED_SIGMAS * self.spread.speed
+        if not (math.isfinite(sure[0]) and math.isfinite(sure[1]) and math.isfinite(sigma)):
             return tau_r, tau_l
         force, torque = model.wrench(tau_r, tau_l)
-        # v + (force - friction v) dt / mass within [-limit, limit] for v in the range
-        slowest, fastest = speeds
-        high = model.mass * (limit - fastest) / dt + model.friction_v * fastest
-        low = model.mass * (-limit - slowest) / dt + model.friction_v * slowest
-        if low <= force <= high:
+
+        def bounds(slowest: float, fastest: float, top: float) -> tuple[float, float]:
+            # the forces that keep v + (force - friction v) dt / mass within [-top, top]
+            # for every v in [slowest, fastest]
+            return (model.mass * (-top - slowest) / dt + model.friction_v * slowest,
+                    model.mass * (top - fastest) / dt + model.friction_v * fastest)
+
+        bounded = force
+        if speeds is not None and speeds[1] - speeds[0] > SPEED_RANGE_TOLERANCE * limit:
+            # Whichever of its unconfirmed commands were applied, within the limit (a range
+            # narrower than the tolerance changes less than tracking on a noisy estimate
+            # does: the law's own command stands, a robot cruising at v_max whose estimate
+            # reads a hair above it is not braked for it). A range wider than twice the
+            # limit: the force that leaves it centred on zero.
+            low, high = bounds(speeds[0], speeds[1], limit)
+            bounded = 0.5 * (low + high) if low > high else min(high, max(low, force))
+        # And whatever the estimate does not know of the speed: for every speed within
+        # SPEED_SIGMAS of it that a robot kept within its limit can have, the robot ends the
+        # tick within the limit and what tracking on a noisy estimate adds to it. A pose
+        # without velocities tells a speed only through the poses that follow: a reversal
+        # commanded at 5 N took a robot's estimate from 0.20 to an uncertainty of 0.27 m/s,
+        # and the torques computed on it drove the robot to 0.39 m/s (2 mm noise at 20 Hz:
+        # 0.29). A speed not known at all leaves the robot to coast.
+        top = limit * (1.0 + SPEED_RANGE_TOLERANCE)
+        slowest = min(top, max(-top, sure[0] - sigma))
+        fastest = min(top, max(-top, sure[1] + sigma))
+        low, high = bounds(slowest, fastest, top)
+        bounded = min(high, max(low, bounded))
+        if bounded == force:
             return tau_r, tau_l
-        # (a range wider than twice the limit: the force that leaves it centred on zero)
-        bounded = 0.5 * (low + high) if low > high else min(high, max(low, force))
         return model.torques(bounded, torque)
 
     @property
