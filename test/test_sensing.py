@@ -140,6 +140,21 @@ def test_the_sensing_block_sets_the_controllers_model_of_its_sensors():
     assert load_scenario(SCENARIOS / 's1_gaussian.yaml').sensing.exact
 
 
+def test_a_late_exact_measurement_is_carried_over_the_commands_sent_since():
+    # With a latency of one tick and no noise, the measurement moved on with its own
+    # velocities left out the last command: the torque computed on it repeated the last
+    # tick's acceleration, and s3_bimodal_barrier's robots drove at up to 0.36 m/s and
+    # touched twice. Carried over the commands, the run is the one without latency.
+    _, exact, _ = run('s3_bimodal_barrier', [])
+    sc, late, motion = run('s3_bimodal_barrier', ['sensing.latency=0.05'])
+    core = AgentCore(sc.agent(0))
+    assert core.estimator is None and core._carrier is not None
+    assert late.collisions == 0
+    assert np.abs(late.states[:, :, 3]).max() <= sc.agent(0).v_max + 1e-5
+    assert motion.path_last_5s_m.max() <= 0.02 and motion.mean_abs_w.mean() <= 0.1
+    assert late.mse[-1] == pytest.approx(exact.mse[-1], rel=0.05)
+
+
 def test_the_estimator_of_a_robot_at_rest_is_as_uncertain_as_it_says():
     model = SensorModel(0.01, 0.02, 0.01, 0.05, 0.0, 0.0002, 0.002)
     est = Estimator(model, DriveModel(1.0, 0.5, 0.03, 0.11), False)

@@ -143,6 +143,9 @@ SPEED_RANGE_TOLERANCE = 0.05
 #: above) this many standard deviations of its estimated speed away
 #: (:meth:`AgentCore._within_speed_limit`).
 SPEED_SIGMAS = 2.0
+#: The noise [m, rad, m/s, rad/s] with which exact, late measurements are carried over the
+#: latency (AgentCore._carrier): weighed as exact, within round-off.
+EXACT_FLOOR = (1e-6, 1e-6, 1e-6, 1e-6)
 
 
 def _standing_force(velocity: float, sigma: float, sigmas: float, dt: float, inertia: float,
@@ -184,8 +187,17 @@ class AgentCore:
         # What the robot knows of itself: its newest measurement as it came, or with noisy
         # sensors (or a pose without velocities) the estimate of a filter.
         sensors = config.sensors
-        self.estimator = None if sensors.trusted else \
-            Estimator(sensors, config.model, config.command_interface == 'velocity')
+        velocity = config.command_interface == 'velocity'
+        self.estimator = None if sensors.trusted else Estimator(sensors, config.model, velocity)
+        # Exact but late measurements are taken as they come and carried over the latency
+        # through the commands sent since (a filter that weighs them as exact): moved on with
+        # their own velocities, the torque computed on them repeated the last tick's
+        # acceleration, and with a latency of one tick s3_bimodal never settled (0.50 m/s,
+        # mean |w| 3.8 rad/s over the last half) and s3_bimodal_barrier's bodies touched.
+        self._carrier = Estimator(replace(sensors, position=EXACT_FLOOR[0],
+                                          heading=EXACT_FLOOR[1], velocity=EXACT_FLOOR[2],
+                                          yaw_rate=EXACT_FLOOR[3]), config.model, velocity) \
+            if sensors.trusted and sensors.latency > 0.0 else None
         self._measured: Measurement | None = None
         self.spread = CERTAIN   # of the state of the coming step (own_state)
         self._previous: tuple[float, float, float] | None = None  # v_d, w_d, theta_d
@@ -270,14 +282,16 @@ class AgentCore:
             self.estimator.observe(measurement)
         else:
             self._measured = measurement
+            if self._carrier is not None:
+                self._carrier.observe(measurement)
         return ''
 
     def own_state(self, now: float) -> RobotState | None:
         """The robot's own state at the step time ``now`` [s] (stamped ``now``), or None before
         its first measurement; sets :attr:`spread` for the step.
 
-        Taken as it comes: the newest measurement, as of its stamp plus the latency (a late
-        one is taken for current), moved on along its arc when it is older (a dropout).
+        Taken as it comes: the newest measurement, moved on along its arc when it is older
+        (a dropout); a late one carried over the latency through the commands sent since.
         Estimated: the filter's prediction to ``now``, and its standard deviations.
         """
         cfg = self.config
@@ -285,6 +299,11 @@ class AgentCore:
             m = self._measured
             if m is None or m.pose is None:
                 return None
+            if self._carrier is not None:
+                carried = self._carrier.estimate(now)
+                if carried is not None:
+                    self.spread = CERTAIN
+                    return RobotState(cfg.robot_id, *carried.state, cfg.radius, now)
             v, w = m.twist if m.twist is not None else (0.0, 0.0)
             stamp = m.stamp + cfg.sensors.latency if cfg.sensors.latency else m.stamp
             self.spread = CERTAIN
@@ -733,6 +752,8 @@ class AgentCore:
             self._driven = True
         if self.estimator is not None:
             self.estimator.command(stamp, first, second)
+        if self._carrier is not None:
+            self._carrier.command(stamp, first, second)
 
     def brake(self, own: RobotState | None, reason: str,
               start: float | None = None) -> StepResult:
