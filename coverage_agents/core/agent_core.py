@@ -694,8 +694,6 @@ class AgentCore:
         model = cfg.model
         limit = cfg.speed_limit
         speeds = self.estimator.speed_range(own.stamp)
-        if speeds is not None and not (math.isfinite(speeds[0]) and math.isfinite(speeds[1])):
-            return tau_r, tau_l
         sure = (own.v, own.v) if speeds is None else speeds
         sigma = SPEED_SIGMAS * self.spread.speed
         if not (math.isfinite(sure[0]) and math.isfinite(sure[1]) and math.isfinite(sigma)):
